@@ -7,7 +7,7 @@ diffusion: {preset: paper}
 data:
   synthetic_root: data/synth
   synthetic_dataset: synthetic
-  real_root: null
+  real_dataset: null                # no real source
   batch_sizes: [32]
   depth: sensor
   augment: official

@@ -192,11 +192,19 @@ class SensorDepth:
 
 
 class DepthFile:
-    """A precomputed depth map ``<stem>_<suffix>`` (``.npy``, metres) next to each image."""
+    """A precomputed depth map ``<stem>_<suffix>`` (``.npy``, metres) next to each image.
+
+    ``suffix`` is the file name after the frame's stem, with or without the joining underscore:
+    ``'dinov2_depth.npy'`` and ``'_dinov2_depth.npy'`` both read ``0000_dinov2_depth.npy``.
+    """
 
     def __init__(self, suffix: str = DINOV2_DEPTH) -> None:
         if not suffix.endswith(".npy"):
             raise ValueError(f"DepthFile: expected a .npy suffix such as {DINOV2_DEPTH!r}, got {suffix!r}")
+        # FrameRef.side_file joins with '_': strip the one a user may have written ('_dinov2_depth.npy').
+        suffix = suffix[1:] if suffix.startswith("_") else suffix
+        if suffix in ("", ".npy") or "/" in suffix:
+            raise ValueError(f"DepthFile: expected a file-name suffix such as {DINOV2_DEPTH!r}, got {suffix!r}")
         self.suffix = suffix
         self.name = f"file:{suffix}"
 

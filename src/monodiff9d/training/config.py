@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from monodiff9d.data.augment import AUGMENT_MODES
+from monodiff9d.data.frames import DATA_ENV
 from monodiff9d.diffusion.config import DiffusionConfig
 from monodiff9d.diffusion.config import preset as diffusion_preset
 from monodiff9d.model.config import ModelConfig
@@ -54,30 +55,52 @@ class OptimConfig:
             raise ValueError(f"optim.grad_clip_norm: expected a positive number or null, got {self.grad_clip_norm}")
 
 
+#: Validation mask sources (see :class:`DataConfig`).
+VAL_MASKS: tuple[str, ...] = ("auto", "gt", "mrcnn", "segmentation")
+#: Splits evaluated with the NOCS Mask R-CNN detections in the published protocol.
+MRCNN_PROTOCOL: frozenset[tuple[str, str]] = frozenset({("Real", "test"), ("CAMERA", "val")})
+
+
 @dataclass(frozen=True)
 class DataConfig:
     """Where the training and validation frames come from.
 
-    Roots may be relative (to the working directory) and may be omitted: ``real_root`` then falls
-    back to ``$MONODIFF9D_DATA``; without both, training uses only the synthetic source.
+    Sources: synthetic (``synthetic_dataset``: ``'CAMERA'`` for CAMERA25 or ``'synthetic'`` for the
+    project's generated scenes), real (``real_dataset``: ``'Real'``, REAL275) and validation
+    (``val_dataset``). A source whose dataset is null is off. A root may be relative (to the working
+    directory); a null root falls back to ``$MONODIFF9D_DATA`` (the NOCS root, which holds ``CAMERA/``
+    and ``Real/`` side by side), and a source left without a root is off (see :meth:`resolved`).
     ``batch_sizes`` gives the objects per batch drawn from each source present, in the order
     (synthetic, real); the official recipe is 24 + 24.
+
+    ``depth``: ``'sensor'`` or the name of the precomputed depth files next to each image,
+    ``'dinov2_depth.npy'`` for ``<frame>_dinov2_depth.npy`` (a leading underscore is accepted).
+
+    Validation scores ``val_frames`` frames of the split (None: all), a seeded, spread-out subset
+    (one frame drawn from each of ``val_frames`` equal stretches of the list, so every part of the
+    split is represented). ``val_masks``: ``'gt'`` (ground-truth masks), ``'mrcnn'`` (the NOCS Mask
+    R-CNN results, ``<root>/mrcnn_results/...``), ``'segmentation'`` (results pickles in
+    ``val_masks_dir``), or ``'auto'``: Mask R-CNN for REAL275 test and CAMERA25 val (the published
+    protocol), ground truth otherwise (the generated scenes have no detections).
     """
 
     synthetic_root: str | None = None
-    synthetic_dataset: str = "synthetic"  # 'synthetic' (our generator) or 'CAMERA' (CAMERA25)
+    synthetic_dataset: str | None = "synthetic"  # 'synthetic' (our generator), 'CAMERA' (CAMERA25), None: off
     synthetic_split: str = "train"
     real_root: str | None = None
-    real_dataset: str = "Real"
+    real_dataset: str | None = "Real"  # None: no real source
     real_split: str = "train"
     batch_sizes: tuple[int, ...] = (24, 24)
     depth: str = "sensor"  # 'sensor' or the suffix of precomputed depth files, e.g. '_dinov2_depth.npy'
     augment: str = "official"  # 'official', 'consistent' (see monodiff9d.data.augment) or 'none'
     num_workers: int = 2
     val_root: str | None = None
-    val_dataset: str = "synthetic"
+    val_dataset: str | None = "synthetic"  # None: no validation
     val_split: str = "val"
     val_frames: int | None = 50  # None: every validation frame
+    val_masks: str = "auto"
+    val_masks_dir: str | None = None
+    val_seed: int = 0
     batches_per_epoch: int | None = None
 
     def __post_init__(self) -> None:
@@ -89,14 +112,50 @@ class DataConfig:
             )
         if self.num_workers < 0:
             raise ValueError(f"data.num_workers: expected >= 0, got {self.num_workers}")
+        if self.depth != "sensor" and not str(self.depth).endswith(".npy"):
+            raise ValueError(
+                f"data.depth: expected 'sensor' or the name of precomputed .npy depth files such as "
+                f"'dinov2_depth.npy', got {self.depth!r}"
+            )
+        if self.val_masks not in VAL_MASKS:
+            raise ValueError(f"data.val_masks: expected one of {list(VAL_MASKS)}, got {self.val_masks!r}")
+        if self.val_masks == "segmentation" and self.val_masks_dir is None:
+            raise ValueError("data.val_masks: 'segmentation' needs data.val_masks_dir (the results folder)")
+        if self.val_frames is not None and self.val_frames < 1:
+            raise ValueError(f"data.val_frames: expected a positive integer or null, got {self.val_frames}")
+
+    def resolved(self, environ: Mapping[str, str] | None = None) -> DataConfig:
+        """A copy with every enabled source's null root taken from ``$MONODIFF9D_DATA`` (when set).
+
+        A source whose dataset is null keeps a null root (it stays off); so does a source with a
+        null root when the variable is unset.
+        """
+        env = (os.environ if environ is None else environ).get(DATA_ENV) or None
+        changes = {}
+        for src in ("synthetic", "real", "val"):
+            if getattr(self, f"{src}_dataset") is None:
+                changes[f"{src}_root"] = None
+            elif getattr(self, f"{src}_root") is None and env is not None:
+                changes[f"{src}_root"] = env
+        return dataclasses.replace(self, **changes)
+
+    def validation_masks(self) -> str:
+        """The mask source validation uses: ``val_masks``, with ``'auto'`` decided per dataset."""
+        if self.val_masks != "auto":
+            return self.val_masks
+        return "mrcnn" if (self.val_dataset, self.val_split) in MRCNN_PROTOCOL else "gt"
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Everything a run needs; saved into every checkpoint (as plain dicts)."""
+    """Everything a run needs; saved into every checkpoint (as plain dicts).
 
-    model: ModelConfig = field(default_factory=ModelConfig)
-    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
+    The defaults are the paper's (``model`` and ``diffusion`` the ``paper`` presets), the same as
+    ``TrainConfig.from_dict({})``.
+    """
+
+    model: ModelConfig = field(default_factory=lambda: ModelConfig.preset("paper"))
+    diffusion: DiffusionConfig = field(default_factory=lambda: diffusion_preset("paper"))
     data: DataConfig = field(default_factory=DataConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     out_dir: str = "runs/monodiff9d"

@@ -21,11 +21,13 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch import nn
 
 from monodiff9d.data.augment import AugmentConfig
 from monodiff9d.data.batch import ObjectBatch
+from monodiff9d.data.frames import DATA_ENV
 from monodiff9d.data.loaders import (
     MixedBatchSampler,
     MixedDataset,
@@ -35,8 +37,8 @@ from monodiff9d.data.loaders import (
     make_test_loader,
     worker_init_fn,
 )
-from monodiff9d.data.nocs import nocs_frames
-from monodiff9d.data.sources import DepthFile, GroundTruthMasks, SensorDepth
+from monodiff9d.data.nocs import MODEL_FILES, nocs_frames, split_model_extents
+from monodiff9d.data.sources import DepthFile, GroundTruthMasks, MrcnnMasks, SegmentationMasks, SensorDepth
 from monodiff9d.diffusion.loss import noise_loss, training_targets
 from monodiff9d.diffusion.schedule import make_train_scheduler
 from monodiff9d.evaluation.metrics import EvaluationResult
@@ -87,19 +89,39 @@ def _depth_source(spec: str):
     return SensorDepth() if spec == "sensor" else DepthFile(spec)
 
 
+def _model_extents(root: str, dataset: str, split: str) -> dict[str, np.ndarray] | None:
+    """The split's model extents from ``obj_models`` (labels without sizes need them); None when
+    the split has no model-points file (labels must then carry their sizes)."""
+    folder = "CAMERA" if dataset == "synthetic" else dataset
+    rel = MODEL_FILES.get((folder, split))
+    if rel is None or not (Path(root) / rel).is_file():
+        return None
+    return split_model_extents(root, dataset, split)
+
+
 def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDataset], list[int]]:
-    """The training sources present (synthetic, real) and their per-batch object counts."""
+    """The training sources present (synthetic, real) and their per-batch object counts.
+
+    Null roots are resolved from ``$MONODIFF9D_DATA`` (:meth:`DataConfig.resolved`). Each source
+    reads its split's ``obj_models`` pickle when present, so SPD-style labels without sizes work.
+    """
+    cfg = cfg.resolved()
     augment = None if cfg.augment == "none" else AugmentConfig(mode=cfg.augment)
     depth = _depth_source(cfg.depth)
     sources = []
-    if cfg.synthetic_root is not None:
-        frames = nocs_frames(cfg.synthetic_root, cfg.synthetic_dataset, cfg.synthetic_split)
-        sources.append(TrainingDataset(frames, depth, augment=augment, seed=seed))
-    if cfg.real_root is not None:
-        frames = nocs_frames(cfg.real_root, cfg.real_dataset, cfg.real_split)
-        sources.append(TrainingDataset(frames, depth, augment=augment, seed=seed + 1))
+    for offset, (root, dataset, split) in enumerate(
+        [
+            (cfg.synthetic_root, cfg.synthetic_dataset, cfg.synthetic_split),
+            (cfg.real_root, cfg.real_dataset, cfg.real_split),
+        ]
+    ):
+        if root is None or dataset is None:
+            continue
+        frames = nocs_frames(root, dataset, split)
+        extents = _model_extents(root, dataset, split)
+        sources.append(TrainingDataset(frames, depth, augment=augment, seed=seed + offset, model_extents=extents))
     if not sources:
-        raise ValueError("data: no training source; set data.synthetic_root and/or data.real_root")
+        raise ValueError(f"data: no training source; set data.synthetic_root and/or data.real_root (or ${DATA_ENV})")
     sizes = list(cfg.batch_sizes)
     if len(sizes) != len(sources):
         # One source given with the (synthetic, real) split: it takes the whole batch.
@@ -107,14 +129,39 @@ def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDa
     return sources, sizes
 
 
+def spread_subset(n: int, k: int | None, seed: int) -> list[int]:
+    """``k`` of ``range(n)``, one drawn (seeded) from each of ``k`` equal stretches, in order; all if
+    ``k`` is None or at least ``n``. Spread over the whole list (every scene of a split sorted by
+    scene is represented), unlike its first ``k``."""
+    if k is None or k >= n:
+        return list(range(n))
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7,)))
+    edges = np.linspace(0, n, k + 1)
+    lo, hi = np.ceil(edges[:-1]).astype(int), np.ceil(edges[1:]).astype(int)
+    return [int(rng.integers(a, max(b, a + 1))) for a, b in zip(lo, hi, strict=True)]
+
+
+def validation_mask_source(cfg: DataConfig, model_extents: dict[str, np.ndarray] | None = None):
+    """The validation mask source of ``cfg`` (see :attr:`DataConfig.val_masks`)."""
+    kind = cfg.validation_masks()
+    if kind == "gt":
+        return GroundTruthMasks(model_extents)
+    if kind == "mrcnn":
+        return MrcnnMasks()
+    return SegmentationMasks(cfg.val_masks_dir)
+
+
 def build_validation_loader(cfg: DataConfig, num_workers: int = 0):
-    """Ground-truth-mask validation frames (None when no validation root is configured)."""
-    if cfg.val_root is None:
+    """The validation frames (:attr:`DataConfig.val_frames`, spread out, seeded) with the configured
+    mask source; None when no validation source is configured."""
+    cfg = cfg.resolved()
+    if cfg.val_root is None or cfg.val_dataset is None:
         return None
     frames = nocs_frames(cfg.val_root, cfg.val_dataset, cfg.val_split)
-    if cfg.val_frames is not None:
-        frames = frames[: cfg.val_frames]
-    ds = TestDataset(frames, GroundTruthMasks(), _depth_source(cfg.depth), seed=0)
+    frames = [frames[i] for i in spread_subset(len(frames), cfg.val_frames, cfg.val_seed)]
+    extents = _model_extents(cfg.val_root, cfg.val_dataset, cfg.val_split)
+    masks = validation_mask_source(cfg, extents)
+    ds = TestDataset(frames, masks, _depth_source(cfg.depth), seed=cfg.val_seed, model_extents=extents)
     return make_test_loader(ds, frames_per_batch=4, num_workers=num_workers)
 
 
@@ -135,7 +182,8 @@ class Trainer:
         progress: Callable[[int, int], Any] | None = None,
         info: DistInfo | None = None,
     ) -> None:
-        self.cfg = config
+        # Null roots are taken from $MONODIFF9D_DATA now, so checkpoints record the folders used.
+        self.cfg = config.replace(data=config.data.resolved())
         self.info = info or init_distributed(config.device)
         self.device = self.info.device
         self.out_dir = Path(config.out_dir)
@@ -167,7 +215,10 @@ class Trainer:
 
     # --- state ---------------------------------------------------------------------------------
     def _resume(self, path: str | Path) -> None:
-        ck = load_training_checkpoint(path, map_location=self.device)
+        # Always read onto the CPU: the global RNG states must reach torch.set_rng_state as CPU byte
+        # tensors (a map_location of 'cuda' would move them and the restore would fail), and
+        # load_state_dict copies the weights and optimiser state onto the model's device itself.
+        ck = load_training_checkpoint(path, map_location="cpu")
         saved = ck["config"]
         if saved.get("model") != self.cfg.model.to_dict():
             raise ValueError(f"{path}: the checkpoint's model config differs from this run's")
@@ -179,7 +230,7 @@ class Trainer:
         key = f"noise_rank{self.info.rank}"
         if key not in gens:
             raise ValueError(f"{path}: no noise-generator state for rank {self.info.rank} (saved with fewer ranks?)")
-        self.generator.set_state(gens[key].cpu())
+        self.generator.set_state(gens[key].detach().to(device="cpu", dtype=torch.uint8))  # CPU bytes, any device
         per_rank = ck.get("extra", {}).get("rng_per_rank")
         set_rng_state(per_rank[self.info.rank] if per_rank else ck["rng"])
 
