@@ -201,3 +201,41 @@ def test_object_batch_pin_memory_hook_keeps_every_field(monkeypatch):
     assert sorted(map(tuple, pinned)) == [(2,), (2,), (2, 3, 8, 8), (2, 16, 3)]
     assert p.rotation is None and p.size is None
     assert torch.equal(p.points, b.points) and p.points is not b.points and torch.equal(p.frame, b.frame)
+
+
+def test_frame_cache_gives_identical_samples_and_decodes_each_frame_once(synth_root):
+    frames = nocs_frames(synth_root, "synthetic", "train")
+    plain = TrainingDataset(frames, seed=3)
+    cached = TrainingDataset(frames, seed=3, cache_bytes=2**30)
+    keys = [SampleKey(0, i % len(frames), e, i) for e in range(2) for i in range(2 * len(frames))]
+    for k in keys:
+        a, b = plain[k], cached[k]
+        np.testing.assert_array_equal(a.points, b.points)
+        np.testing.assert_array_equal(a.rgb, b.rgb)
+        np.testing.assert_array_equal(a.rotation, b.rotation)
+        np.testing.assert_array_equal(a.size, b.size)
+    assert cached.cache.misses == len(frames) and cached.cache.hits == len(keys) - len(frames)
+    assert plain.cache.max_bytes == 0 and len(plain.cache) == 0
+    # Cached arrays cannot be changed by a caller.
+    _, rgb, _, imap, depth = cached.cache.get(frames[0].key, lambda: None)
+    assert not (rgb.flags.writeable or imap.flags.writeable or depth.flags.writeable)
+
+
+def test_frame_cache_evicts_least_recently_used_past_its_budget():
+    from monodiff9d.data.loaders import FrameCache
+
+    cache = FrameCache(max_bytes=250)
+    loads = []
+
+    def load(key):
+        loads.append(key)
+        return (np.zeros(100, np.uint8), key)
+
+    for key in "abcab":  # a, b fit; c evicts a; a comes back (b evicted), b reloads
+        cache.get(key, lambda k=key: load(k))
+    assert loads == ["a", "b", "c", "a", "b"] and cache.nbytes <= 250 and len(cache) == 2
+    cache.get("b", lambda: load("b"))
+    assert loads[-1] == "b" and cache.hits == 1
+    assert FrameCache(10).get("x", lambda: (np.zeros(100, np.uint8),))[0].size == 100  # too big: not kept
+    with pytest.raises(ValueError, match="max_bytes"):
+        FrameCache(-1)

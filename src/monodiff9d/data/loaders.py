@@ -47,7 +47,8 @@ from __future__ import annotations
 
 import math
 import random
-from collections.abc import Iterator, Mapping, Sequence
+from collections import OrderedDict
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, NamedTuple
 
@@ -90,6 +91,54 @@ def _key(key: int | SampleKey | tuple) -> SampleKey:
     return SampleKey(*key)
 
 
+class FrameCache:
+    """Decoded frames kept in memory, the least recently used dropped past ``max_bytes``.
+
+    Every training draw decodes a whole frame (colour, depth and mask PNGs, the label pickle) to
+    cut out one object, so a small training set decodes each frame over and over. The cache keeps
+    what a key decoded (a tuple of arrays and small objects; arrays are made read-only so no caller
+    can change a cached frame) and hands the same objects back. One cache per process: each
+    DataLoader worker fills its own. ``max_bytes = 0`` turns it off.
+    """
+
+    def __init__(self, max_bytes: int) -> None:
+        if max_bytes < 0:
+            raise ValueError(f"FrameCache: max_bytes must be >= 0, got {max_bytes}")
+        self.max_bytes = int(max_bytes)
+        self._items: OrderedDict[str, tuple[tuple, int]] = OrderedDict()
+        self.nbytes = 0
+        self.hits = 0
+        self.misses = 0
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def get(self, key: str, load: Callable[[], tuple]) -> tuple:
+        """The cached value of ``key``, or ``load()`` (cached when it fits)."""
+        item = self._items.get(key)
+        if item is not None:
+            self._items.move_to_end(key)
+            self.hits += 1
+            return item[0]
+        self.misses += 1
+        value = load()
+        if self.max_bytes == 0:
+            return value
+        size = 0
+        for v in value:
+            if isinstance(v, np.ndarray):
+                v.flags.writeable = False
+                size += v.nbytes
+        if size > self.max_bytes:
+            return value
+        self._items[key] = (value, size)
+        self.nbytes += size
+        while self.nbytes > self.max_bytes:
+            _, (_, n) = self._items.popitem(last=False)
+            self.nbytes -= n
+        return value
+
+
 class TrainingDataset(Dataset):
     """Labelled per-object training samples of a list of frames (one random object per draw).
 
@@ -103,6 +152,8 @@ class TrainingDataset(Dataset):
         seed: root seed of every draw.
         model_extents: model name -> extents, for labels without sizes (SPD's train labels).
         max_fallbacks: frames to move on to when a frame has no usable object.
+        cache_bytes: decoded frames kept per process (:class:`FrameCache`; 0: decode every draw).
+            The samples are identical either way.
     """
 
     def __init__(
@@ -115,9 +166,11 @@ class TrainingDataset(Dataset):
         seed: int = 0,
         model_extents: Mapping[str, np.ndarray] | None = None,
         max_fallbacks: int = 10,
+        cache_bytes: int = 0,
     ) -> None:
         if len(frames) == 0:
             raise ValueError("TrainingDataset: no frames given")
+        self.cache = FrameCache(cache_bytes)
         self.frames = list(frames)
         self.depth = depth if depth is not None else SensorDepth()
         self.sample = sample
@@ -152,13 +205,9 @@ class TrainingDataset(Dataset):
         rng_points: np.random.Generator,
         ss_aug: np.random.SeedSequence,
     ) -> ObjectSample | None:
-        gt = ref.read_ground_truth(self.model_extents)
+        gt, rgb, intr, imap, depth = self.cache.get(ref.key, lambda: self._read_frame(ref))
         if gt is None or len(gt) == 0:
             return None
-        rgb = ref.read_color()
-        intr = ref.read_intrinsics()
-        imap = ref.read_instance_map()
-        depth = self.depth(ref, rgb, intr)
         # The official code draws one object uniformly; an unusable one passes to the next of a
         # seeded permutation instead of a fresh random frame.
         for k in rng_object.permutation(len(gt)):
@@ -188,6 +237,15 @@ class TrainingDataset(Dataset):
                 pixels=crop.pixels,
             )
         return None
+
+    def _read_frame(self, ref: FrameRef) -> tuple:
+        """``(gt, rgb, intrinsics, instance map, depth)``; the images are None for a frame without labels."""
+        gt = ref.read_ground_truth(self.model_extents)
+        if gt is None or len(gt) == 0:
+            return gt, None, None, None, None
+        rgb = ref.read_color()
+        intr = ref.read_intrinsics()
+        return gt, rgb, intr, ref.read_instance_map(), self.depth(ref, rgb, intr)
 
 
 class MixedDataset(Dataset):

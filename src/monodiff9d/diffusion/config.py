@@ -24,6 +24,10 @@ from dataclasses import dataclass, replace
 from types import MappingProxyType
 from typing import Literal
 
+import torch
+
+from monodiff9d.model.pose import pose_scale
+
 BetaSchedule = Literal["linear", "squaredcos_cap_v2"]
 TimestepSpacing = Literal["leading", "trailing"]
 LossKind = Literal["official", "squared"]
@@ -75,6 +79,12 @@ class DiffusionConfig:
         aggregate_translation, aggregate_size: how the K translations / sizes are combined.
         symmetric_aggregation: average only the y axes of y-symmetric objects (bottle, bowl, can, mugs with
             a hidden handle), whose turn about y is undetermined. ``False`` treats every object as asymmetric.
+        size_scale, translation_scale: metres per diffused unit of the size and of the centred translation.
+            The forward process adds unit-variance noise, so in metres (1.0, the official code) a few
+            centimetres of translation offset are buried under the noise at almost every t; dividing
+            by about their spread (e.g. 0.1 m and 0.05 m) puts every part of x0 on the unit scale the
+            noise schedule assumes. Training divides x0 by them, sampling multiplies the result back;
+            x0 clipping acts in the diffused units.
     """
 
     num_train_timesteps: int = 1000
@@ -94,6 +104,8 @@ class DiffusionConfig:
     aggregate_translation: Reduction = "mean"
     aggregate_size: Reduction = "mean"
     symmetric_aggregation: bool = True
+    size_scale: float = 1.0
+    translation_scale: float = 1.0
 
     def __post_init__(self) -> None:
         _check_choice("beta_schedule", self.beta_schedule, BETA_SCHEDULES)
@@ -118,6 +130,15 @@ class DiffusionConfig:
             raise ValueError(f"DiffusionConfig.clip_sample_range must be > 0, got {self.clip_sample_range}")
         if self.eta < 0:
             raise ValueError(f"DiffusionConfig.eta must be >= 0, got {self.eta}")
+        if not (self.size_scale > 0 and self.translation_scale > 0):
+            raise ValueError(
+                "DiffusionConfig.size_scale / translation_scale must be > 0, got "
+                f"{self.size_scale}, {self.translation_scale}"
+            )
+
+    def pose_scale(self, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        """(15,) metres (or matrix entries) per diffused unit of each pose component: ``x_metric = x * scale``."""
+        return pose_scale(self.size_scale, self.translation_scale, device=device, dtype=dtype)
 
     def replace(self, **changes: object) -> DiffusionConfig:
         """A copy with some fields changed (validated again)."""

@@ -82,6 +82,7 @@ def training_targets(
     *,
     timesteps: torch.Tensor | None = None,
     noise: torch.Tensor | None = None,
+    scale: torch.Tensor | None = None,
 ) -> TrainingTargets:
     """Noise a batch of ground-truth poses at random timesteps (DDPM forward process, Eq. 4).
 
@@ -97,6 +98,8 @@ def training_targets(
             ``None`` only when both ``timesteps`` and ``noise`` are given.
         timesteps: optional (B,) int64 to use instead of drawing ``t ~ U{0..T-1}``.
         noise: optional (B, 15) to use instead of drawing ``eps ~ N(0, I)``.
+        scale: optional (15,) unit of each component (:meth:`DiffusionConfig.pose_scale`): x0 is divided
+            by it before noising. None: metres, as the official code.
     Returns:
         :class:`TrainingTargets` ``(x_t, timesteps, noise, target)`` on the inputs' device, in their dtype.
     """
@@ -109,6 +112,8 @@ def training_targets(
     if generator is None and (timesteps is None or noise is None):
         raise ValueError("training_targets: a torch.Generator is required unless timesteps and noise are given")
     x0 = pack_pose(size, translation - centroid, rotation)
+    if scale is not None:
+        x0 = x0 / scale.to(device=x0.device, dtype=x0.dtype)
     if noise is None:
         noise = torch.randn(x0.shape, generator=generator, device=x0.device, dtype=x0.dtype)
     elif noise.shape != x0.shape:

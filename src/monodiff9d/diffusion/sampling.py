@@ -263,7 +263,8 @@ def sample_poses(
         x0 = denoise(
             net, x.reshape(B * K, POSE_DIM), cond_k, scheduler, eta=config.eta, generator=generator, record=record
         )
-    hyp = x0.reshape(B, K, POSE_DIM)
+    # Back from the diffused units to metres (identity for the official unit scale).
+    hyp = x0.reshape(B, K, POSE_DIM) * config.pose_scale(x0.device, x0.dtype)
     return _aggregate(hyp, c, config, scheduler, categories, handle_visible, symmetric, tuple(record or ()))
 
 

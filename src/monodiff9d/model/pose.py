@@ -34,3 +34,18 @@ def unpack_pose(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tens
     if x.shape[-1] != POSE_DIM:
         raise ValueError(f"pose vector: expected last dimension {POSE_DIM}, got shape {tuple(x.shape)}")
     return x[..., SIZE], x[..., TRANSLATION], x[..., ROTATION].reshape(*x.shape[:-1], 3, 3)
+
+
+def pose_scale(
+    size_scale: float = 1.0,
+    translation_scale: float = 1.0,
+    *,
+    device: torch.device | str | None = None,
+    dtype: torch.dtype = torch.float32,
+) -> torch.Tensor:
+    """(15,) the unit of each component of ``x``: ``size_scale`` metres for the size, ``translation_scale``
+    metres for the translation, 1 for the rotation entries (``x_metric = x_diffused * scale``)."""
+    out = torch.ones(POSE_DIM, device=device, dtype=dtype)
+    out[SIZE] = size_scale
+    out[TRANSLATION] = translation_scale
+    return out

@@ -45,6 +45,8 @@ class OptimConfig:
     grad_clip_norm: float | None = None
     restart_every: int | None = None
     restart_decay: float = 0.8
+    #: Adam's fused kernel (one pass over all parameters); False: torch's per-tensor loop.
+    fused: bool = True
 
     def __post_init__(self) -> None:
         if not 0 < self.lr_min <= self.lr_max:
@@ -102,6 +104,9 @@ class DataConfig:
     val_masks_dir: str | None = None
     val_seed: int = 0
     batches_per_epoch: int | None = None
+    #: Decoded training frames kept in memory per process (each DataLoader worker has its own), in
+    #: MiB; 0: decode every draw. Samples are identical either way (see data.loaders.FrameCache).
+    frame_cache_mb: int = 1024
 
     def __post_init__(self) -> None:
         if self.augment not in (*AUGMENT_MODES, "none"):
@@ -112,6 +117,8 @@ class DataConfig:
             )
         if self.num_workers < 0:
             raise ValueError(f"data.num_workers: expected >= 0, got {self.num_workers}")
+        if self.frame_cache_mb < 0:
+            raise ValueError(f"data.frame_cache_mb: expected >= 0, got {self.frame_cache_mb}")
         if self.depth != "sensor" and not str(self.depth).endswith(".npy"):
             raise ValueError(
                 f"data.depth: expected 'sensor' or the name of precomputed .npy depth files such as "
@@ -165,7 +172,8 @@ class TrainConfig:
     ckpt_every: int = 5_000
     seed: int = 0
     device: str | None = None  # None: CUDA when available, else CPU
-    amp: bool = True  # bfloat16/float16 autocast on CUDA; ignored on the CPU
+    amp: bool = True  # bfloat16/float16 autocast on CUDA
+    cpu_amp: bool = False  # bfloat16 autocast on the CPU (fast with AMX / AVX512-BF16)
     tensorboard: bool = True
     #: torchvision ResNet18 ImageNet weights (e.g. ``resnet18-f37072fd.pth`` from torchvision's cache) to
     #: start the RGB backbone from, as the official code does; None: random initialisation.

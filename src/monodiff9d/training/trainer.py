@@ -119,7 +119,16 @@ def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDa
             continue
         frames = nocs_frames(root, dataset, split)
         extents = _model_extents(root, dataset, split)
-        sources.append(TrainingDataset(frames, depth, augment=augment, seed=seed + offset, model_extents=extents))
+        sources.append(
+            TrainingDataset(
+                frames,
+                depth,
+                augment=augment,
+                seed=seed + offset,
+                model_extents=extents,
+                cache_bytes=cfg.frame_cache_mb * 2**20,
+            )
+        )
     if not sources:
         raise ValueError(f"data: no training source; set data.synthetic_root and/or data.real_root (or ${DATA_ENV})")
     sizes = list(cfg.batch_sizes)
@@ -198,8 +207,10 @@ class Trainer:
             # needs no unused-parameter search.
             self.forward_module = nn.parallel.DistributedDataParallel(self.forward_module, device_ids=ids)
         o = config.optim
+        # The fused kernel updates every parameter in one pass (CPU and CUDA); the default per-tensor
+        # loop costs a quarter of a compact step on a CPU. Same Adam, to float rounding.
         self.optimizer = torch.optim.Adam(
-            self.net.parameters(), lr=o.lr_max, betas=o.betas, weight_decay=o.weight_decay
+            self.net.parameters(), lr=o.lr_max, betas=o.betas, weight_decay=o.weight_decay, fused=o.fused
         )
         self.lr_scheduler = make_lr_scheduler(self.optimizer, o)
         self.noise_scheduler = make_train_scheduler(config.diffusion)
@@ -209,8 +220,14 @@ class Trainer:
             self._resume(resume)
         elif config.rgb_backbone_init is not None:
             load_rgb_backbone(self.net, config.rgb_backbone_init)
-        self.use_amp = config.amp and self.device.type == "cuda"
-        self.amp_dtype = torch.bfloat16 if self.use_amp and torch.cuda.is_bf16_supported() else torch.float16
+        if self.device.type == "cuda":
+            self.use_amp = config.amp
+            self.amp_dtype = torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+        else:
+            # bfloat16 autocast on the CPU only when asked (cpu_amp): fast where the CPU has AMX or
+            # AVX512-BF16, slower than float32 where it has neither.
+            self.use_amp = config.cpu_amp and self.device.type == "cpu"
+            self.amp_dtype = torch.bfloat16
         self.grad_scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp and self.amp_dtype == torch.float16)
 
     # --- state ---------------------------------------------------------------------------------
@@ -266,16 +283,24 @@ class Trainer:
         self.forward_module.train()
         batch = batch.to(self.device)
         centroid = batch.points.mean(dim=1)  # the official code centres the points by their mean
+        scale = self.cfg.diffusion.pose_scale(self.device)  # the diffused units (metres in the paper)
         with torch.autocast(self.device.type, dtype=self.amp_dtype, enabled=self.use_amp):
             if self.cfg.model.diffusion:
                 tg = training_targets(
-                    self.noise_scheduler, batch.size, batch.translation, batch.rotation, centroid, self.generator
+                    self.noise_scheduler,
+                    batch.size,
+                    batch.translation,
+                    batch.rotation,
+                    centroid,
+                    self.generator,
+                    scale=scale,
                 )
                 pred = self.forward_module(batch.rgb, batch.points, tg.x_t, tg.timesteps)
                 target = tg.target
             else:
+                # The regression twin regresses x0 in the same units as the diffusion model diffuses it.
                 pred = self.forward_module(batch.rgb, batch.points)
-                target = pack_pose(batch.size, batch.translation - centroid, batch.rotation)
+                target = pack_pose(batch.size, batch.translation - centroid, batch.rotation) / scale
             loss = noise_loss(pred.float(), target.float(), self.cfg.diffusion.loss)
         self.optimizer.zero_grad(set_to_none=True)
         self.grad_scaler.scale(loss).backward()

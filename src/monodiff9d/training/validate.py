@@ -44,7 +44,7 @@ def predict_objects(
         out = sample_poses(model, cond, sched, generator, categories=categories, config=diffusion)
         R, t, s = out.rotation, out.translation, out.size
     else:
-        s, t_rel, R = unpack_pose(model.regress(cond))
+        s, t_rel, R = unpack_pose(model.regress(cond) * diffusion.pose_scale(cond.centroid.device))
         t = t_rel + cond.centroid
         R = project_to_so3(R) if diffusion.project_rotation else R
     return R.double().cpu().numpy(), t.double().cpu().numpy(), s.double().cpu().numpy()

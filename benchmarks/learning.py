@@ -1,0 +1,309 @@
+"""Learning curves: the compact model trained on generated scenes, scored on a held-out split.
+
+Run: ``.venv/bin/python benchmarks/learning.py [--steps 1500] [--configs paper,regression,...]``; writes
+the ``learning`` section of docs/benchmarks.md, ``docs/learning_curves.png`` and ``docs/learning.json``.
+
+Data: a synthetic train split and a held-out synthetic val split of another seed, made by
+``monodiff9d synth`` (sizes and seeds in the output). Sensor depth, ground-truth masks, the ``aabb``
+IoU. Every configuration trains through ``Trainer.fit()`` with the real DataLoader and the official
+augmentations, and is scored every ``--eval-every`` steps by the project's one inference path
+(``training.validate``) on the val split and on a spread-out subset of the *training* frames (no
+augmentation), so over-fitting shows. Besides the NOCS APs, the median errors of each object's own
+prediction (the prediction of its ground-truth mask) are recorded.
+
+Resumable: each configuration's curve is written to ``--work/<name>.json`` as it finishes and is
+skipped on a rerun (delete the file to redo it). One configuration is one process-sized step of a
+few minutes; the whole default suite takes about an hour on a 2-core CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _docs import machine, update_section
+from monodiff9d.data.io import atomic_write_text
+from monodiff9d.data.loaders import TestDataset, make_test_loader
+from monodiff9d.data.nocs import nocs_frames
+from monodiff9d.data.sources import GroundTruthMasks
+from monodiff9d.diffusion.config import preset as diffusion_preset
+from monodiff9d.model.config import ModelConfig
+from monodiff9d.training.config import DataConfig, OptimConfig, TrainConfig
+from monodiff9d.training.trainer import Trainer, spread_subset
+from monodiff9d.training.validate import validate
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+#: headline keys of the evaluator, in the paper's order, and their labels
+METRICS = ("IoU50", "IoU75", "5deg5cm", "10deg5cm", "10deg10cm", "10deg", "10cm")
+LABELS = dict(zip(METRICS, ("3D50", "3D75", "5°5cm", "10°5cm", "10°10cm", "10°", "10cm"), strict=True))
+
+#: name -> (model overrides, diffusion preset and overrides, description)
+CONFIGS: dict[str, tuple[dict, dict, str]] = {
+    "paper": ({}, {"preset": "paper"}, "the paper's objective: epsilon, linear betas, leading [500, 0], x0 clip"),
+    "regression": ({"diffusion": False}, {"preset": "paper"}, "the regression twin (diffusion=False), same loss"),
+    "trailing": ({}, {"preset": "paper", "timestep_spacing": "trailing"}, "epsilon, trailing [999, 499]"),
+    "cosine": ({}, {"preset": "paper", "beta_schedule": "squaredcos_cap_v2"}, "epsilon, cosine schedule"),
+    "x0": ({}, {"preset": "paper", "prediction_type": "sample"}, "x0 prediction"),
+    "v": ({}, {"preset": "paper", "prediction_type": "v_prediction"}, "v prediction"),
+    "unit": (
+        {},
+        {"preset": "paper", "size_scale": 0.1, "translation_scale": 0.05, "clip_sample_range": 10.0},
+        "epsilon, sizes / 0.1 m and offsets / 0.05 m before noising",
+    ),
+    "unit-trailing": (
+        {},
+        {
+            "preset": "paper",
+            "size_scale": 0.1,
+            "translation_scale": 0.05,
+            "clip_sample_range": 10.0,
+            "timestep_spacing": "trailing",
+        },
+        "unit scale and trailing spacing",
+    ),
+    "unit-x0": (
+        {},
+        {
+            "preset": "paper",
+            "size_scale": 0.1,
+            "translation_scale": 0.05,
+            "clip_sample_range": 10.0,
+            "prediction_type": "sample",
+            "timestep_spacing": "trailing",
+        },
+        "unit scale, x0 prediction, trailing spacing",
+    ),
+}
+
+
+def generate(out: Path, split: str, scenes: int, frames: int, seed: int) -> None:
+    if (out / "CAMERA" / f"{split}_list.txt").is_file():
+        return
+    # A child process: rendering loads Mesa's LLVM, which clashes with triton in this process.
+    cmd = [sys.executable, "-m", "monodiff9d.cli.main", "synth", "--out", str(out), "--split", split]
+    cmd += ["--scenes", str(scenes), "--frames", str(frames), "--seed", str(seed), "--workers", "2", "--no-progress"]
+    subprocess.run(cmd, check=True)
+
+
+def eval_loader(root: Path, split: str, n: int | None):
+    frames = nocs_frames(root, "synthetic", split)
+    frames = [frames[i] for i in spread_subset(len(frames), n, 0)]
+    return make_test_loader(TestDataset(frames, GroundTruthMasks(), seed=0), frames_per_batch=4)
+
+
+def own_errors(result) -> dict[str, float]:
+    """Median errors of each GT object's own prediction (GT masks: prediction j is object j)."""
+    p = result.pairs
+    own = p.pred == p.gt
+    return {
+        "median_cm": float(np.median(p.cm[own])),
+        "median_deg": float(np.median(p.degrees[own])),
+        "median_iou": float(np.median(p.iou[own])),
+    }
+
+
+class CurveTrainer(Trainer):
+    """Scores the val split *and* the training frames at every validation step."""
+
+    def __init__(self, cfg: TrainConfig, train_eval, val_eval) -> None:
+        super().__init__(cfg)
+        self.train_eval, self.val_eval = train_eval, val_eval
+        self.curve: list[dict] = []
+        self.t0 = time.perf_counter()
+
+    def evaluate(self):
+        row = {"step": self.step, "train_s": time.perf_counter() - self.t0}
+        out = None
+        for name, loader in (("val", self.val_eval), ("train", self.train_eval)):
+            gen = torch.Generator(device=self.device).manual_seed(self.cfg.seed)
+            result, _ = validate(self.net, self.cfg.diffusion, loader, gen, self.device)
+            head = result.headline()["mean"]
+            row[name] = {**{m: head[m] for m in METRICS}, **own_errors(result)}
+            out = out or result
+        self.curve.append(row)
+        print(json.dumps(row), flush=True)
+        self.t0 = time.perf_counter() - row["train_s"]  # evaluation time is not training time
+        return out
+
+
+def run_config(name: str, args, root: Path) -> dict:
+    model_over, diff, desc = CONFIGS[name]
+    diff = dict(diff)
+    model = ModelConfig.preset("compact", **{**model_over, **args.model})
+    cfg = TrainConfig(
+        model=model,
+        diffusion=diffusion_preset(diff.pop("preset"), **diff),
+        data=DataConfig(
+            synthetic_root=str(root),
+            real_dataset=None,
+            val_dataset=None,
+            batch_sizes=(args.batch,),
+            num_workers=args.workers,
+        ),
+        optim=OptimConfig(lr_min=args.lr_min, lr_max=args.lr_max, step_size=args.lr_step, grad_clip_norm=1.0),
+        out_dir=str(args.work / name),
+        max_steps=args.steps,
+        log_every=50,
+        val_every=args.eval_every,
+        ckpt_every=args.steps,
+        seed=args.seed,
+        cpu_amp=args.cpu_amp,
+        tensorboard=False,
+        rgb_backbone_init=args.rgb_backbone_init,
+    )
+    tr = CurveTrainer(cfg, eval_loader(root, "train", args.eval_frames), eval_loader(root, "val", None))
+    tr.evaluate()  # step 0: the untrained model
+    tr.t0 = time.perf_counter()
+    logs = tr.fit()
+    return {
+        "name": name,
+        "description": desc,
+        "config": cfg.to_dict(),
+        "parameters": sum(p.numel() for p in tr.net.parameters()),
+        "curve": tr.curve,
+        "final_loss": float(np.mean([s.loss for s in logs[-20:]])),
+        "objects_per_s": float(np.median([s.samples_per_s for s in logs[len(logs) // 2 :]])),
+    }
+
+
+def plot(results: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [
+        ("val", "10deg10cm"),
+        ("val", "IoU50"),
+        ("val", "median_deg"),
+        ("val", "median_cm"),
+        ("train", "10deg10cm"),
+    ]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.6))
+    for ax, (split, key) in zip(axes, panels, strict=True):
+        for r in results:
+            steps = [c["step"] for c in r["curve"]]
+            vals = [c[split][key] * (100 if not key.startswith("median") else 1) for c in r["curve"]]
+            ax.plot(steps, vals, marker=".", label=r["name"])
+        unit = "AP %" if not key.startswith("median") else ("deg" if key.endswith("deg") else "cm")
+        ax.set_title(f"{split}: {LABELS.get(key, key)} ({unit})")
+        ax.set_xlabel("step")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def write_docs(results: list[dict], args, sizes: dict) -> str:
+    rows = []
+    for r in results:
+        last = r["curve"][-1]
+        v, t = last["val"], last["train"]
+        rows.append(
+            f"| {r['name']} | {r['description']} | {last['step']} | "
+            + " | ".join(f"{100 * v[m]:.1f}" for m in METRICS)
+            + f" | {v['median_deg']:.1f}° / {v['median_cm']:.1f} cm"
+            + f" | {100 * t['10deg10cm']:.1f} / {100 * t['IoU50']:.1f}"
+            + f" | {r['final_loss']:.3f} | {r['objects_per_s']:.0f} |"
+        )
+    head = " | ".join(LABELS[m] for m in METRICS)
+    cmd = " ".join(["benchmarks/learning.py", *sys.argv[1:]])
+    body = f"""## Learning curves (`benchmarks/learning.py`)
+
+Machine: {machine()}, {torch.get_num_threads()} torch threads.
+Command: `.venv/bin/python {cmd}`.
+
+Data: synthetic train split of {sizes["train_frames"]} frames ({sizes["train_scenes"]} scenes x
+{args.frames} frames, {sizes["train_objects"]} object instances, seed {args.data_seed}); held-out val split of
+{sizes["val_frames"]} frames ({sizes["val_scenes"]} scenes, seed {args.data_seed + 1}, other object instances).
+Sensor depth, ground-truth masks, `aabb` IoU. `compact` network ({results[0]["parameters"]:,} parameters),
+batch {args.batch}, {args.steps} steps, Adam with the cyclic LR {args.lr_min:g}..{args.lr_max:g} (step {args.lr_step}),
+official augmentations, seed {args.seed}; DDIM with 2 steps at test time. Train columns: {args.eval_frames}
+training frames, unaugmented.
+
+Val APs (%) at the last step, median errors of each object's own prediction, and on the training frames
+(10°10cm / 3D50):
+
+| config | objective | step | {head} | val median rot / trans | train 10°10cm / 3D50 | loss | objects/s |
+|---|---|---|{"---|" * len(METRICS)}---|---|---|---|
+{chr(10).join(rows)}
+
+![learning curves](learning_curves.png)
+
+Every point of every curve is in `docs/learning.json`.
+"""
+    return body
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--configs", default=",".join(CONFIGS), help=f"comma-separated, of {list(CONFIGS)}")
+    ap.add_argument("--work", type=Path, default=Path("runs/bench_learning"))
+    ap.add_argument("--train-scenes", type=int, default=40)
+    ap.add_argument("--val-scenes", type=int, default=8)
+    ap.add_argument("--frames", type=int, default=5, help="frames per scene")
+    ap.add_argument("--data-seed", type=int, default=100)
+    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--eval-every", type=int, default=250)
+    ap.add_argument("--eval-frames", type=int, default=40, help="training frames scored per evaluation")
+    ap.add_argument("--batch", type=int, default=32)
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--lr-min", type=float, default=1e-5)
+    ap.add_argument("--lr-max", type=float, default=1e-3)
+    ap.add_argument("--lr-step", type=int, default=750)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--cpu-amp", action="store_true")
+    ap.add_argument("--rgb-backbone", default=None, help="override the compact preset's RGB backbone")
+    ap.add_argument("--rgb-backbone-init", default=None)
+    ap.add_argument("--no-write", action="store_true")
+    args = ap.parse_args()
+    args.model = {"rgb_backbone": args.rgb_backbone} if args.rgb_backbone else {}
+    args.work.mkdir(parents=True, exist_ok=True)
+    root = args.work / "data"
+    generate(root, "train", args.train_scenes, args.frames, args.data_seed)
+    generate(root, "val", args.val_scenes, args.frames, args.data_seed + 1)
+    meta = json.loads((root / "dataset.json").read_text())
+    sizes = {
+        "train_scenes": args.train_scenes,
+        "val_scenes": args.val_scenes,
+        "train_frames": len(nocs_frames(root, "synthetic", "train")),
+        "val_frames": len(nocs_frames(root, "synthetic", "val")),
+        "train_objects": meta["splits"]["train"]["counts"]["models"],
+    }
+    names = [n for n in args.configs.split(",") if n]
+    unknown = [n for n in names if n not in CONFIGS]
+    if unknown:
+        ap.error(f"--configs: unknown {unknown}; expected some of {list(CONFIGS)}")
+    results = []
+    for name in names:
+        path = args.work / f"{name}.json"
+        if path.is_file():
+            results.append(json.loads(path.read_text()))
+            continue
+        print(f"== {name}", flush=True)
+        r = run_config(name, args, root)
+        atomic_write_text(path, json.dumps(r, indent=1))
+        results.append(r)
+    if args.no_write:
+        return 0
+    atomic_write_text(DOCS / "learning.json", json.dumps({"sizes": sizes, "results": results}, indent=1))
+    plot(results, DOCS / "learning_curves.png")
+    body = write_docs(results, args, sizes)
+    print(body)
+    update_section("learning", body)
+    return 0
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    raise SystemExit(main())
