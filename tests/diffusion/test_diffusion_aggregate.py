@@ -17,13 +17,11 @@ from monodiff9d.diffusion import (
     symmetry_mask,
     vector_spread,
 )
-from monodiff9d.diffusion.aggregate import geodesic_angle_stable, y_axis_angle_stable
 from monodiff9d.geometry import (
     geodesic_angle,
     random_rotations,
     rotation_about_axis,
     rotation_about_y,
-    y_axis_angle,
 )
 
 
@@ -72,7 +70,7 @@ def test_chordal_mean_recovers_middle(theta_deg):
     torch.testing.assert_close(chordal_mean(R3), T(mid), atol=1e-9, rtol=0)
     spread = rotation_spread_deg(R, T(mid))
     torch.testing.assert_close(spread, torch.full((4,), theta_deg, dtype=torch.float64), atol=1e-9, rtol=0)
-    torch.testing.assert_close(geodesic_angle_stable(R, T(mid)[:, None]), geodesic_angle(R, T(mid)[:, None]))
+    torch.testing.assert_close(geodesic_angle(R, T(mid)[:, None], formula="chord"), geodesic_angle(R, T(mid)[:, None]))
 
 
 def test_chordal_mean_is_rotation_and_float32():
@@ -155,12 +153,3 @@ def test_symmetry_mask():
     assert symmetry_mask(cats).tolist() == [True, True, False, True, False, False, False]  # mugs: handle assumed
     assert symmetry_mask(None) is None
     assert symmetry_mask(np.array([6]), np.array([0])).tolist() == [True]
-
-
-def test_stable_angles_match_acos_forms():
-    rng = np.random.default_rng(6)
-    A, B = T(random_rotations(50, rng)), T(random_rotations(50, rng))
-    torch.testing.assert_close(geodesic_angle_stable(A, B), geodesic_angle(A, B), atol=1e-7, rtol=0)
-    torch.testing.assert_close(y_axis_angle_stable(A, B), y_axis_angle(A, B), atol=1e-7, rtol=0)
-    A32 = A.float()
-    assert torch.all(geodesic_angle_stable(A32, A32) == 0) and torch.all(y_axis_angle_stable(A32, A32) == 0)

@@ -170,6 +170,8 @@ def test_6d_shape_errors():
         project_to_so3(torch.zeros(2, 4))
     with pytest.raises(ValueError, match="R2: expected shape"):
         geodesic_angle(np.eye(3), np.eye(4))
+    with pytest.raises(ValueError, match="formula"):
+        geodesic_angle(np.eye(3), np.eye(3), formula="atan2")  # type: ignore[arg-type]
 
 
 # --------------------------------------------------------------------------------------------
@@ -322,6 +324,20 @@ def test_geodesic_angle_gradcheck():
     R1 = rotation_6d_to_matrix(d6a).detach().requires_grad_(True)
     R2 = rotation_6d_to_matrix(d6b).detach().requires_grad_(True)
     assert torch.autograd.gradcheck(geodesic_angle, (R1, R2))
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_chord_formulas_match_acos_and_are_exact_at_zero(backend, rng):
+    A, B = to_backend(random_rotations(50, rng), backend), to_backend(random_rotations(50, rng), backend)
+    atol = 1e-3 if backend == "torch32" else 1e-7
+    for f in (geodesic_angle, y_axis_angle):
+        chord = f(A, B, formula="chord")
+        assert_type_preserved(chord, backend)
+        np.testing.assert_allclose(to_numpy(chord), to_numpy(f(A, B)), atol=atol, rtol=0)
+    A32 = to_backend(random_rotations(50, rng), "torch32")
+    assert torch.all(geodesic_angle(A32, A32, formula="chord") == 0)
+    assert torch.all(y_axis_angle(A32, A32, formula="chord") == 0)
+    assert geodesic_angle(A32, A32).max() > 0  # what the chord form is for: acos resolves ~0.02° near 0
 
 
 def test_project_to_so3_gradcheck():

@@ -10,14 +10,12 @@ from monodiff9d.diffusion.aggregate import (
     aggregate_rotations,
     chordal_mean,
     frame_from_y_axis,
-    geodesic_angle_stable,
     mean_y_axis,
     reduce_hypotheses,
     rotation_spread_deg,
     symmetric_chordal_mean,
     symmetry_mask,
     vector_spread,
-    y_axis_angle_stable,
 )
 from monodiff9d.diffusion.config import PRESETS, DiffusionConfig, preset
 from monodiff9d.diffusion.loss import (
@@ -44,7 +42,6 @@ __all__ = [
     "denoising_loss",
     "expand_condition",
     "frame_from_y_axis",
-    "geodesic_angle_stable",
     "make_sampling_scheduler",
     "make_train_scheduler",
     "mean_y_axis",
@@ -57,5 +54,4 @@ __all__ = [
     "symmetry_mask",
     "training_targets",
     "vector_spread",
-    "y_axis_angle_stable",
 ]

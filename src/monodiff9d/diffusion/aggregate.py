@@ -21,14 +21,12 @@ or the angle between the y axes for y-symmetric objects, the NOCS protocol's err
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import torch
 
 from monodiff9d.data.categories import SYNSET_NAMES
 from monodiff9d.diffusion.config import REDUCTIONS
-from monodiff9d.geometry.rotations import DEG, project_to_so3
+from monodiff9d.geometry.rotations import DEG, geodesic_angle, project_to_so3, y_axis_angle
 from monodiff9d.geometry.symmetry import y_symmetric_mask
 
 # Above this |cos| between y and the camera x axis, the camera z axis seeds the completion instead (about 25°).
@@ -136,36 +134,19 @@ def aggregate_rotations(R: torch.Tensor, symmetric: torch.Tensor | None = None) 
     return torch.where(symmetric.to(device=R.device, dtype=torch.bool)[:, None, None], sym, out)
 
 
-def geodesic_angle_stable(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:
-    """Geodesic angle (radians) between rotations, ``2 asin(||R1 - R2||_F / (2 sqrt 2))``, broadcasting.
-
-    Equal to ``acos((tr(R1 R2^T) - 1) / 2)`` for rotations but accurate near 0: in float32 the acos form turns
-    the round-off of identical rotations into about 0.02°, which would show as spread for identical hypotheses.
-    """
-    chord = torch.linalg.matrix_norm(R1 - R2)
-    return 2.0 * torch.asin((chord / (2.0 * math.sqrt(2.0))).clamp(max=1.0))
-
-
-def y_axis_angle_stable(R1: torch.Tensor, R2: torch.Tensor) -> torch.Tensor:
-    """Angle (radians) between the y columns, ``2 asin(||y1 - y2|| / 2)`` of the normalised axes (stable near 0)."""
-    y1, y2 = R1[..., :, 1], R2[..., :, 1]
-    y1 = y1 / torch.linalg.vector_norm(y1, dim=-1, keepdim=True)
-    y2 = y2 / torch.linalg.vector_norm(y2, dim=-1, keepdim=True)
-    return 2.0 * torch.asin((torch.linalg.vector_norm(y1 - y2, dim=-1) / 2.0).clamp(max=1.0))
-
-
 def rotation_spread_deg(R: torch.Tensor, R_ref: torch.Tensor, symmetric: torch.Tensor | None = None) -> torch.Tensor:
     """Mean angle (degrees) of K hypotheses to a reference rotation, ``(B, K, 3, 3), (B, 3, 3) -> (B,)``.
 
     The geodesic angle, or for ``symmetric`` objects the angle between the y axes (the NOCS errors), both in
-    their round-off-stable forms (:func:`geodesic_angle_stable`, :func:`y_axis_angle_stable`).
+    their ``formula='chord'`` forms, accurate near 0 (identical hypotheses give exactly 0; see
+    :func:`monodiff9d.geometry.rotations.geodesic_angle`).
     """
     _check_rotations(R, "rotation_spread_deg")
     ref = R_ref[:, None]
-    ang = geodesic_angle_stable(R, ref)
+    ang = geodesic_angle(R, ref, formula="chord")
     if symmetric is not None and bool(symmetric.any()):
         sym = symmetric.to(device=R.device, dtype=torch.bool)[:, None]
-        ang = torch.where(sym, y_axis_angle_stable(R, ref), ang)
+        ang = torch.where(sym, y_axis_angle(R, ref, formula="chord"), ang)
     return ang.mean(dim=-1) * DEG
 
 

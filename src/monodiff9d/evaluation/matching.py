@@ -12,16 +12,17 @@ from __future__ import annotations
 
 import numpy as np
 
-from monodiff9d.geometry.rotations import DEG
+from monodiff9d.geometry.rotations import DEG, geodesic_angle, y_axis_angle
 
 
 def pose_errors(RT_pred: np.ndarray, RT_gt: np.ndarray, symmetric: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Rotation error (degrees) and translation error (cm) of prediction/GT pairs.
 
     Rotations are recovered as ``M / cbrt(det M)``. For y-symmetric pairs the error is the angle
-    between the rotated y axes, otherwise the geodesic angle. Both cosines are clamped before
-    ``arccos`` (the published code does not clamp the symmetric one, so an exact copy of a
-    symmetric object gives NaN there; it then passes every threshold, as 0 does here).
+    between the rotated y axes, otherwise the geodesic angle: :func:`~monodiff9d.geometry.rotations.y_axis_angle`
+    and :func:`~monodiff9d.geometry.rotations.geodesic_angle` with ``formula='acos'``, the published formulas.
+    Both cosines are clamped before ``arccos`` (the published code does not clamp the symmetric one,
+    so an exact copy of a symmetric object gives NaN there; it then passes every threshold, as 0 does here).
 
     Args:
         RT_pred, RT_gt: (P, 4, 4) sRT; symmetric: (P,) bool.
@@ -31,12 +32,10 @@ def pose_errors(RT_pred: np.ndarray, RT_gt: np.ndarray, symmetric: np.ndarray) -
     M1, M2 = RT_pred[:, :3, :3], RT_gt[:, :3, :3]
     R1 = M1 / np.cbrt(np.linalg.det(M1))[:, None, None]
     R2 = M2 / np.cbrt(np.linalg.det(M2))[:, None, None]
-    y1, y2 = R1[:, :, 1], R2[:, :, 1]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cos_sym = np.einsum("pi,pi->p", y1, y2) / (np.linalg.norm(y1, axis=-1) * np.linalg.norm(y2, axis=-1))
-    cos_rot = (np.trace(R1 @ np.swapaxes(R2, -1, -2), axis1=-2, axis2=-1) - 1.0) / 2.0
-    cos = np.where(symmetric, cos_sym, cos_rot)
-    deg = np.arccos(np.clip(cos, -1.0, 1.0)) * DEG
+    with np.errstate(invalid="ignore", divide="ignore"):  # a zero y axis: NaN, as published
+        sym = y_axis_angle(R1, R2, formula="acos")
+    rad = np.where(symmetric, sym, geodesic_angle(R1, R2, formula="acos"))
+    deg = rad * DEG
     cm = np.linalg.norm(RT_pred[:, :3, 3] - RT_gt[:, :3, 3], axis=-1) * 100.0
     return deg, cm
 

@@ -26,10 +26,24 @@ def acos(x: Array) -> Array:
     return torch.acos(x) if is_torch(x) else np.arccos(x)
 
 
+def asin(x: Array) -> Array:
+    return torch.asin(x) if is_torch(x) else np.arcsin(x)
+
+
+def dot(a: Array, b: Array) -> Array:
+    """Inner product over the last axis (numpy: ``einsum``, the NOCS evaluator's own spelling)."""
+    return (a * b).sum(-1) if is_torch(a) else np.einsum("...i,...i->...", a, b)
+
+
 def norm(x: Array, axis: int = -1, keepdims: bool = False) -> Array:
     if is_torch(x):
         return torch.linalg.vector_norm(x, dim=axis, keepdim=keepdims)
     return np.linalg.norm(x, axis=axis, keepdims=keepdims)
+
+
+def matrix_norm(x: Array) -> Array:
+    """Frobenius norm over the last two axes."""
+    return torch.linalg.matrix_norm(x) if is_torch(x) else np.linalg.norm(x, axis=(-2, -1))
 
 
 def cross(a: Array, b: Array) -> Array:

@@ -7,6 +7,7 @@ Conventions: rotation matrices act on column vectors and map object to camera co
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import numpy as np
 
@@ -61,36 +62,65 @@ def project_to_so3(M: Array) -> Array:
     return (U * D[..., None, :]) @ Vh
 
 
-def geodesic_angle(R1: Array, R2: Array) -> Array:
-    """Geodesic distance on SO(3) in radians, ``acos((tr(R1 R2^T) - 1) / 2)``, in [0, pi].
+AngleFormula = Literal["acos", "chord"]
 
-    The cosine is clamped to [-1, 1] before ``acos``: round-off on near-identical rotations would
-    otherwise give NaN (the published NOCS evaluator's behaviour for exact copies).
+
+def _check_formula(formula: str) -> None:
+    if formula not in ("acos", "chord"):
+        raise ValueError(f"formula: expected 'acos' or 'chord', got {formula!r}")
+
+
+def geodesic_angle(R1: Array, R2: Array, *, formula: AngleFormula = "acos") -> Array:
+    """Geodesic distance on SO(3) in radians, in [0, pi]: the angle of the rotation ``R1 R2^T``.
+
+    Two formulas, equal for exact rotations:
+
+    ``'acos'`` (default)
+        ``acos(clip((tr(R1 R2^T) - 1) / 2, -1, 1))``: the NOCS evaluator's formula (its results are
+        reproduced with it to the last bit). The clamp keeps round-off on near-identical rotations from
+        giving NaN. Its resolution near 0 is poor (about 0.02° for identical float32 rotations).
+    ``'chord'``
+        ``2 asin(min(||R1 - R2||_F / (2 sqrt 2), 1))`` (for rotations ``||R1 - R2||_F = 2 sqrt 2 sin(theta/2)``):
+        accurate near 0, so identical rotations give exactly 0 (used for the spread of hypotheses).
 
     Args:
         R1, R2: (..., 3, 3) rotation matrices (broadcastable).
+        formula: ``'acos'`` or ``'chord'``.
     Returns:
         (...) angles in radians.
     """
     _check_last(R1, (3, 3), "R1")
     _check_last(R2, (3, 3), "R2")
+    _check_formula(formula)
+    if formula == "chord":
+        return 2.0 * B.asin(B.clip(B.matrix_norm(R1 - R2) / (2.0 * math.sqrt(2.0)), -1.0, 1.0))
     R = R1 @ B.swap_last(R2)
     tr = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
     return B.acos(B.clip((tr - 1.0) / 2.0, -1.0, 1.0))
 
 
-def axis_angle_between(v1: Array, v2: Array) -> Array:
-    """Angle in radians between vectors ``(..., 3)``, clamped before ``acos``."""
-    c = (v1 * v2).sum(-1) / (B.norm(v1) * B.norm(v2))
+def axis_angle_between(v1: Array, v2: Array, *, formula: AngleFormula = "acos") -> Array:
+    """Angle in radians between vectors ``(..., 3)`` (any lengths), in [0, pi].
+
+    ``'acos'``: ``acos(clip(v1 . v2 / (|v1| |v2|), -1, 1))`` (the NOCS evaluator's formula; NaN for a zero
+    vector); ``'chord'``: ``2 asin(min(|u1 - u2| / 2, 1))`` of the normalised vectors (accurate near 0).
+    """
+    _check_formula(formula)
+    if formula == "chord":
+        u1 = v1 / B.norm(v1, keepdims=True)
+        u2 = v2 / B.norm(v2, keepdims=True)
+        return 2.0 * B.asin(B.clip(B.norm(u1 - u2) / 2.0, -1.0, 1.0))
+    c = B.dot(v1, v2) / (B.norm(v1) * B.norm(v2))
     return B.acos(B.clip(c, -1.0, 1.0))
 
 
-def y_axis_angle(R1: Array, R2: Array) -> Array:
+def y_axis_angle(R1: Array, R2: Array, *, formula: AngleFormula = "acos") -> Array:
     """Rotation error of a y-symmetric object: the angle (radians) between the two rotated y axes.
 
     This is the NOCS protocol's error for bottle, bowl, can, and mugs whose handle is hidden.
+    ``R1, R2``: (..., 3, 3) (broadcastable); ``formula`` as in :func:`axis_angle_between`.
     """
-    return axis_angle_between(R1[..., :, 1], R2[..., :, 1])
+    return axis_angle_between(R1[..., :, 1], R2[..., :, 1], formula=formula)
 
 
 def rotation_about_y(theta: Array | float) -> np.ndarray:
