@@ -122,9 +122,9 @@ def test_6d_roundtrip_random_rotations(backend, rng):
     d6 = matrix_to_rotation_6d(Rb)
     assert_type_preserved(d6, backend)
     assert tuple(d6.shape) == (4, 16, 6)
-    # The 6D vector is the first column followed by the second column.
-    np.testing.assert_allclose(to_numpy(d6)[..., :3], R[..., :, 0], atol=tol(backend))
-    np.testing.assert_allclose(to_numpy(d6)[..., 3:], R[..., :, 1], atol=tol(backend))
+    # pytorch3d's convention: the 6D vector is the first row followed by the second row.
+    np.testing.assert_array_equal(to_numpy(d6)[..., :3], to_numpy(Rb)[..., 0, :])
+    np.testing.assert_array_equal(to_numpy(d6)[..., 3:], to_numpy(Rb)[..., 1, :])
     back = rotation_6d_to_matrix(d6)
     assert_type_preserved(back, backend)
     assert tuple(back.shape) == (4, 16, 3, 3)
@@ -134,8 +134,16 @@ def test_6d_roundtrip_random_rotations(backend, rng):
 def test_6d_known_value():
     d6 = np.array([2.0, 0.0, 0.0, 1.0, 3.0, 0.0])  # a1 along x, a2 in the x-y plane
     np.testing.assert_allclose(rotation_6d_to_matrix(d6), np.eye(3), atol=1e-15)
-    d6 = np.array([0.0, 1.0, 0.0, -1.0, 0.0, 0.0])  # x -> y, y -> -x: 90° about z
+    d6 = np.array([0.0, -1.0, 0.0, 1.0, 0.0, 0.0])  # the first two rows of a 90° turn about z
     np.testing.assert_allclose(rotation_6d_to_matrix(d6), rz(math.pi / 2), atol=1e-15)
+    np.testing.assert_allclose(matrix_to_rotation_6d(rz(math.pi / 2)), d6, atol=1e-15)
+
+
+def test_6d_is_a_copy():
+    R = np.eye(3)
+    d6 = matrix_to_rotation_6d(R)
+    d6[0] = 5.0
+    assert R[0, 0] == 1.0
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
@@ -146,10 +154,10 @@ def test_6d_to_matrix_gram_schmidt_on_arbitrary_inputs(backend, rng):
     Rn = to_numpy(R)
     assert_so3(Rn, atol=10 * tol(backend))
     a1, a2 = d6[..., :3], d6[..., 3:]
-    # First column is a1 normalised; the second lies in span(a1, a2), on a2's side of a1.
-    np.testing.assert_allclose(Rn[..., :, 0], a1 / np.linalg.norm(a1, axis=-1, keepdims=True), atol=10 * tol(backend))
-    np.testing.assert_allclose(np.einsum("...i,...i->...", Rn[..., :, 2], a2), 0.0, atol=1e-4)
-    assert np.all(np.einsum("...i,...i->...", Rn[..., :, 1], a2) > 0)
+    # First row is a1 normalised; the second lies in span(a1, a2), on a2's side of a1 (rows, as pytorch3d).
+    np.testing.assert_allclose(Rn[..., 0, :], a1 / np.linalg.norm(a1, axis=-1, keepdims=True), atol=10 * tol(backend))
+    np.testing.assert_allclose(np.einsum("...i,...i->...", Rn[..., 2, :], a2), 0.0, atol=1e-4)
+    assert np.all(np.einsum("...i,...i->...", Rn[..., 1, :], a2) > 0)
     # Invariant to positive rescaling of each half.
     scaled = np.concatenate([a1 * 5.0, a2 * 0.2], axis=-1)
     np.testing.assert_allclose(to_numpy(rotation_6d_to_matrix(to_backend(scaled, backend))), Rn, atol=10 * tol(backend))

@@ -21,12 +21,18 @@ def _check_last(x: Array, shape: tuple[int, ...], name: str) -> None:
 
 
 def rotation_6d_to_matrix(d6: Array) -> Array:
-    """Rotation from the continuous 6D representation (Zhou et al., CVPR 2019).
+    """Rotation from the continuous 6D representation of Zhou et al., "On the Continuity of Rotation
+    Representations in Neural Networks", CVPR 2019 (Gram-Schmidt, their Section B).
+
+    Convention: pytorch3d's (``pytorch3d.transforms.rotation_6d_to_matrix``): the two 3-vectors are
+    the first two *rows* of the matrix, and the result stacks ``b1, b2, b3 = b1 x b2`` as rows.
+    (Zhou et al. write them as columns; for ``R`` that is the 6D vector of ``R^T``.)
 
     Args:
-        d6: (..., 6), the first two *columns* of the rotation matrix, concatenated.
+        d6: (..., 6), two 3-vectors ``a1, a2`` (any non-parallel pair).
     Returns:
-        (..., 3, 3) proper rotation matrices; columns are the Gram-Schmidt orthonormalised inputs.
+        (..., 3, 3) proper rotation matrices whose rows are ``b1 = a1 / |a1|``, ``b2`` = ``a2`` made
+        orthogonal to ``b1`` and normalised, ``b3 = b1 x b2``.
     """
     _check_last(d6, (6,), "d6")
     d6 = B.as_float(d6)
@@ -35,13 +41,14 @@ def rotation_6d_to_matrix(d6: Array) -> Array:
     b2 = a2 - (b1 * a2).sum(-1, keepdims=True) * b1
     b2 = b2 / B.norm(b2, keepdims=True)
     b3 = B.cross(b1, b2)
-    return B.stack([b1, b2, b3], axis=-1)
+    return B.stack([b1, b2, b3], axis=-2)
 
 
 def matrix_to_rotation_6d(R: Array) -> Array:
-    """Inverse of :func:`rotation_6d_to_matrix`: (..., 3, 3) -> (..., 6), the first two columns."""
+    """Inverse of :func:`rotation_6d_to_matrix` (pytorch3d's convention): (..., 3, 3) -> (..., 6), the
+    first two *rows* ``R[..., 0, :], R[..., 1, :]`` concatenated."""
     _check_last(R, (3, 3), "R")
-    return B.stack([R[..., :, 0], R[..., :, 1]], axis=-2).reshape(*R.shape[:-2], 6)
+    return B.stack([R[..., 0, :], R[..., 1, :]], axis=-2).reshape(*R.shape[:-2], 6)  # a copy, never a view
 
 
 def project_to_so3(M: Array) -> Array:
