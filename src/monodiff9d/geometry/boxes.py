@@ -28,6 +28,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 from monodiff9d.geometry.rotations import rotation_about_y
+from monodiff9d.geometry.transforms import transform_points_srt
 
 IoUVariant = Literal["legacy", "aabb", "obb"]
 IOU_VARIANTS: tuple[str, ...] = ("legacy", "aabb", "obb")
@@ -60,12 +61,9 @@ def box_corners(extents: np.ndarray) -> np.ndarray:
 
 
 def transformed_box_corners(RT: np.ndarray, extents: np.ndarray) -> np.ndarray:
-    """Camera-frame corners ``(..., 8, 3)`` of boxes ``extents (..., 3)`` under sRT ``RT (..., 4, 4)``."""
-    c = box_corners(extents)
-    RT = np.asarray(RT, dtype=np.float64)
-    p = c @ np.swapaxes(RT[..., :3, :3], -1, -2) + RT[..., None, :3, 3]
-    w = c @ RT[..., 3, :3][..., :, None] + RT[..., 3, 3][..., None, None]
-    return p / w
+    """Camera-frame corners ``(..., 8, 3)`` of boxes ``extents (..., 3)`` under sRT ``RT (..., 4, 4)``
+    (:func:`box_corners` through :func:`~monodiff9d.geometry.transforms.transform_points_srt`, float64)."""
+    return transform_points_srt(box_corners(extents), np.asarray(RT, dtype=np.float64))
 
 
 def _interval_iou(min1: np.ndarray, max1: np.ndarray, min2: np.ndarray, max2: np.ndarray) -> np.ndarray:
