@@ -19,14 +19,13 @@ from monodiff9d.data.samples import (
     ObjectSample,
     SampleConfig,
     UnusableObject,
-    backproject_pixels,
     crop_object,
     denormalize_rgb,
     normalize_rgb,
     square_crop_window,
 )
 from monodiff9d.data.sources import GroundTruthMasks, MrcnnMasks
-from monodiff9d.geometry.camera import REAL275, backproject
+from monodiff9d.geometry.camera import REAL275, backproject, backproject_pixels
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"
 

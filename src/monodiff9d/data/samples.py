@@ -24,7 +24,7 @@ import numpy as np
 
 from monodiff9d.data.categories import canonicalized_about_y
 from monodiff9d.data.frames import GroundTruth
-from monodiff9d.geometry.camera import Intrinsics
+from monodiff9d.geometry.camera import Intrinsics, backproject_pixels
 
 IMAGENET_MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
 IMAGENET_STD = np.array([0.229, 0.224, 0.225], dtype=np.float32)
@@ -190,15 +190,6 @@ def denormalize_rgb(x: np.ndarray) -> np.ndarray:
     """Inverse of :func:`normalize_rgb`: (3, S, S) float -> (S, S, 3) uint8 (for figures and checks)."""
     y = np.asarray(x, dtype=np.float32).transpose(1, 2, 0) * IMAGENET_STD + IMAGENET_MEAN
     return np.clip(np.round(y * 255.0), 0, 255).astype(np.uint8)
-
-
-def backproject_pixels(rows: np.ndarray, cols: np.ndarray, z: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
-    """Pixels ``(row, col)`` with depth ``z`` (metres) -> (N, 3) camera-frame points, the formula
-    of :func:`monodiff9d.geometry.camera.backproject` evaluated at the chosen pixels only."""
-    z = z.astype(np.float64)
-    x = (cols - intrinsics.cx) * z / intrinsics.fx
-    y = (rows - intrinsics.cy) * z / intrinsics.fy
-    return np.stack([x, y, z], axis=-1)
 
 
 def crop_object(

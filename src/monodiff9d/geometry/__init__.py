@@ -10,7 +10,7 @@ from monodiff9d.geometry.boxes import (
     symmetric_iou_3d,
     transformed_box_corners,
 )
-from monodiff9d.geometry.camera import CAMERA25, PRESETS, REAL275, Intrinsics, backproject, project
+from monodiff9d.geometry.camera import CAMERA25, PRESETS, REAL275, Intrinsics, backproject, backproject_pixels, project
 from monodiff9d.geometry.rotations import (
     geodesic_angle,
     matrix_to_rotation_6d,
@@ -39,6 +39,7 @@ __all__ = [
     "Intrinsics",
     "Symmetry",
     "backproject",
+    "backproject_pixels",
     "box_corners",
     "compose_srt",
     "decompose_srt",

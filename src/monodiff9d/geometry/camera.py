@@ -84,9 +84,22 @@ def backproject(depth: np.ndarray, intrinsics: Intrinsics, mask: np.ndarray | No
             raise ValueError(f"mask: expected shape {depth.shape} (the depth map's), got {mask.shape}")
         valid &= mask.astype(bool)
     v, u = np.nonzero(valid)
-    z = depth[v, u].astype(np.float64)
-    x = (u - intrinsics.cx) * z / intrinsics.fx
-    y = (v - intrinsics.cy) * z / intrinsics.fy
+    return backproject_pixels(v, u, depth[v, u], intrinsics)
+
+
+def backproject_pixels(rows: np.ndarray, cols: np.ndarray, z: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """Camera-frame points of chosen pixels: ``x = (col - cx) z / fx``, ``y = (row - cy) z / fy``.
+
+    Args:
+        rows, cols: (N,) integer (or sub-pixel) pixel coordinates, ``v`` and ``u``.
+        z: (N,) depth along the optical axis, metres (computed in float64).
+        intrinsics: the camera.
+    Returns:
+        (N, 3) float64 points, metres, camera frame.
+    """
+    z = np.asarray(z).astype(np.float64)
+    x = (cols - intrinsics.cx) * z / intrinsics.fx
+    y = (rows - intrinsics.cy) * z / intrinsics.fy
     return np.stack([x, y, z], axis=-1)
 
 
