@@ -27,18 +27,18 @@ from typing import Any
 import numpy as np
 
 from monodiff9d.data.categories import SYNSET_NAMES
+from monodiff9d.data.frames import BACKGROUND_ID
 from monodiff9d.data.io import atomic_write_text, load_pickle, save_pickle
+from monodiff9d.data.samples import mask_box
 from monodiff9d.data.synthetic.config import GENERATOR_VERSION, SPLITS, SynthConfig
 from monodiff9d.data.synthetic.render import Renderer, RenderOutput
 from monodiff9d.data.synthetic.scene import Scene, View, build_scene, draw_items, object_pose, sample_view
 from monodiff9d.data.synthetic.writer import (
-    BACKGROUND_ID,
     depth_to_png_array,
     encode_label,
     encode_meta,
     encode_png,
     frame_complete,
-    mask_bbox,
     nocs_to_coord_array,
     write_frame,
 )
@@ -99,7 +99,7 @@ def frame_label(config: SynthConfig, scene: Scene, view: View, out: RenderOutput
         mask[m] = o.instance_id
         R, t = object_pose(o, view)
         class_ids.append(o.class_id)
-        bboxes.append(mask_bbox(m))
+        bboxes.append(mask_box(m))
         names.append(o.model_name)
         sizes.append(o.model.size)
         scales.append(o.scale)

@@ -27,7 +27,6 @@ from PIL import Image
 from monodiff9d.data.io import atomic_write_bytes
 
 FRAME_SUFFIXES: tuple[str, ...] = ("color.png", "depth.png", "mask.png", "coord.png", "meta.txt", "label.pkl")
-BACKGROUND_ID = 255
 
 
 def encode_png(arr: np.ndarray, compress_level: int) -> bytes:
@@ -56,12 +55,6 @@ def coord_png_to_nocs(coord_rgb: np.ndarray) -> np.ndarray:
     """Inverse of :func:`nocs_to_coord_array` for file-order (R, G, B) uint8 -> NOCS float64 (H, W, 3)."""
     c = coord_rgb.astype(np.float64) / 255.0
     return np.stack([c[..., 0], c[..., 1], 1.0 - c[..., 2]], axis=-1) - 0.5
-
-
-def mask_bbox(mask: np.ndarray) -> np.ndarray:
-    """The label's box of a boolean mask: ``(y1, x1, y2, x2)`` int32 with exclusive ends (as REAL275)."""
-    ys, xs = np.nonzero(mask)
-    return np.array([ys.min(), xs.min(), ys.max() + 1, xs.max() + 1], dtype=np.int32)
 
 
 def frame_paths(scene_dir: Path, frame: int) -> dict[str, Path]:
