@@ -8,7 +8,14 @@ import pickle
 import numpy as np
 import pytest
 
-from monodiff9d.data.io import UnsafePickleError, atomic_write_bytes, load_pickle, loads_pickle, save_pickle
+from monodiff9d.data.io import (
+    UnsafePickleError,
+    atomic_open,
+    atomic_write_bytes,
+    load_pickle,
+    loads_pickle,
+    save_pickle,
+)
 
 
 def test_real_pickles_load(real275_dir):
@@ -82,3 +89,16 @@ def test_atomic_write_gives_normal_permissions(tmp_path):
         assert (tmp_path / "f.bin").stat().st_mode & 0o777 == 0o644
     finally:
         os.umask(old)
+
+
+def test_atomic_open_replaces_only_on_success(tmp_path):
+    target = tmp_path / "sub" / "out.bin"
+    with atomic_open(target) as f:
+        f.write(b"first")
+        assert not target.exists()  # nothing visible before the body completes
+    assert target.read_bytes() == b"first"
+    with pytest.raises(RuntimeError, match="boom"), atomic_open(target) as f:
+        f.write(b"half")
+        raise RuntimeError("boom")
+    assert target.read_bytes() == b"first"
+    assert [p.name for p in target.parent.iterdir()] == ["out.bin"]

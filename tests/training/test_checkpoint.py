@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import os
 import pickle
 
 import pytest
 import torch
 
-from monodiff9d.model.checkpoint import safe_torch_load
+from monodiff9d.model.checkpoint import atomic_torch_save, safe_torch_load
 from monodiff9d.training.checkpoint import load_training_checkpoint, save_training_checkpoint, set_rng_state
 
 
@@ -83,3 +84,17 @@ def test_atomic_write_leaves_no_temporary(tmp_path):
     model, opt, sched = _setup()
     save_training_checkpoint(tmp_path / "c.pt", model=model, optimizer=opt, scheduler=sched, step=0, config={})
     assert [p.name for p in tmp_path.iterdir()] == ["c.pt"]
+
+
+def test_atomic_torch_save_keeps_the_old_file_on_failure_and_normal_permissions(tmp_path):
+    target = tmp_path / "w.pt"
+    old = os.umask(0o022)
+    try:
+        assert atomic_torch_save({"a": torch.ones(2)}, target) == target
+    finally:
+        os.umask(old)
+    assert target.stat().st_mode & 0o777 == 0o644
+    with pytest.raises((pickle.PicklingError, AttributeError, TypeError)):
+        atomic_torch_save({"f": lambda: 0}, target)  # not picklable: torch.save fails part-way
+    torch.testing.assert_close(safe_torch_load(target)["a"], torch.ones(2))
+    assert [p.name for p in tmp_path.iterdir()] == ["w.pt"]

@@ -9,13 +9,15 @@ other global raises :class:`UnsafePickleError` naming the file and the rejected 
 from __future__ import annotations
 
 import codecs
+import contextlib
 import io
 import os
 import pickle
 import tempfile
 from collections import OrderedDict
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -109,9 +111,17 @@ def loads_pickle(data: bytes, source: str = "<bytes>") -> Any:
         raise ValueError(f"{source}: not a readable pickle ({type(e).__name__}: {e})") from e
 
 
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename,
-    so a reader never sees a half-written file."""
+@contextlib.contextmanager
+def atomic_open(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
+    """Open ``path`` for binary writing through a temporary file in the same folder and a rename.
+
+    The body of the ``with`` writes to the yielded file; when it completes, the file is closed and
+    renamed over ``path`` (``os.replace``), so a reader never sees a half-written file. If the body
+    raises, the temporary file is removed and ``path`` is left untouched. The folder is created if
+    needed; the file gets the permissions a plain ``open()`` would give (``0666 & ~umask``). There is
+    no fsync: a rename is atomic against concurrent readers and crashes of this process, not against
+    a power loss.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -119,11 +129,17 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
         # mkstemp creates the file 0600; give it the permissions a plain open() would (0666 & ~umask).
         os.fchmod(fd, 0o666 & ~current_umask())
         with os.fdopen(fd, "wb") as f:
-            f.write(data)
+            yield f
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (:func:`atomic_open`): a reader never sees a half-written file."""
+    with atomic_open(path) as f:
+        f.write(data)
 
 
 def current_umask() -> int:

@@ -7,7 +7,6 @@ never sees half a file); read with ``torch.load(weights_only=True)`` (no code ru
 from __future__ import annotations
 
 import os
-import tempfile
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -16,7 +15,7 @@ from typing import Any
 import torch
 
 import monodiff9d
-from monodiff9d.data.io import current_umask
+from monodiff9d.data.io import atomic_open
 from monodiff9d.model.config import ModelConfig
 
 FORMAT = "monodiff9d-weights-v1"
@@ -25,18 +24,11 @@ TRAIN_FORMAT = "monodiff9d-train-v1"
 
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike[str]) -> Path:
-    """``torch.save`` to a temporary file beside ``path``, then ``os.replace`` over it."""
+    """``torch.save`` through :func:`monodiff9d.data.io.atomic_open` (a temporary file beside ``path``,
+    then ``os.replace`` over it); returns ``path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, 0o666 & ~current_umask())  # mkstemp's 0600 -> what a plain open() would give
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_open(path) as f:
+        torch.save(obj, f)
     return path
 
 
