@@ -41,7 +41,7 @@ def test_presets_are_frozen_data():
     assert preset("paper").sampling_steps == 2
     assert preset("improved").timestep_spacing == "trailing" and preset("improved").project_rotation
     assert preset("paper_cosine").beta_schedule == "squaredcos_cap_v2"
-    with pytest.raises(KeyError, match="paper"):
+    with pytest.raises(ValueError, match=r"unknown diffusion preset 'nope'.*paper"):
         preset("nope")
 
 

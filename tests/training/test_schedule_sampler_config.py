@@ -78,6 +78,7 @@ def test_yaml_config_with_presets_and_overrides(tmp_path):
         ("optim: {lr_min: 1.0, lr_max: 0.1}\n", "lr_min <= lr_max"),
         ("data: {augment: wild}\n", "data.augment"),
         ("model: {preset: huge}\n", "unknown model preset"),
+        ("diffusion: {preset: huge}\n", "unknown diffusion preset"),
         ("data: {bogus: 1}\n", "unknown data key"),
         ("- a\n- b\n", "expected a mapping"),
         ("a: [\n", "not valid YAML"),

@@ -150,9 +150,12 @@ PRESETS: Mapping[str, DiffusionConfig] = MappingProxyType(
 
 
 def preset(name: str, **overrides: object) -> DiffusionConfig:
-    """A named preset (see the module docstring), optionally with some fields overridden."""
-    try:
-        base = PRESETS[name]
-    except KeyError:
-        raise KeyError(f"unknown diffusion preset {name!r}; known: {sorted(PRESETS)}") from None
+    """A named preset (see the module docstring), optionally with some fields overridden.
+
+    Raises:
+        ValueError: an unknown preset name (as :meth:`monodiff9d.model.config.ModelConfig.preset`).
+    """
+    if name not in PRESETS:
+        raise ValueError(f"unknown diffusion preset {name!r}; expected one of {sorted(PRESETS)}")
+    base = PRESETS[name]
     return base.replace(**overrides) if overrides else base

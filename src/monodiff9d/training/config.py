@@ -138,7 +138,7 @@ class TrainConfig:
             data_cfg = _build(DataConfig, d.pop("data", {}) or {}, "data")
             optim_cfg = _build(OptimConfig, d.pop("optim", {}) or {}, "optim")
             return cls(model=model_cfg, diffusion=diff_cfg, data=data_cfg, optim=optim_cfg, **d)
-        except (TypeError, ValueError, KeyError) as e:
+        except (TypeError, ValueError) as e:
             raise ValueError(f"{source}: {e}") from e
 
     def replace(self, **changes: Any) -> TrainConfig:
