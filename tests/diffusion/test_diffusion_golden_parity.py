@@ -97,7 +97,7 @@ def test_ddim_sampling_reproduces_official(golden, p):
     net = RecordedEpsNet(eps, {500: noise, 0: prev0})
     centroid = g[f"{p}eval_centroid"]
 
-    out = sample_poses(net, None, preset("paper"), noise=noise, centroid=centroid, return_steps=True)
+    out = sample_poses(net, None, None, preset("paper"), noise=noise, centroid=centroid, return_steps=True)
 
     assert net.seen == [500, 0]
     assert [s.timestep for s in out.steps] == [500, 0]

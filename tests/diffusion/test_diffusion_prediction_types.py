@@ -58,7 +58,12 @@ def test_an_exact_network_samples_the_clean_pose(kind, spacing, steps):
     size, t_rel, R = _pose()
     x0 = pack_pose(size, t_rel, R)
     out = sample_poses(
-        OracleNet(x0, cfg), None, cfg, torch.Generator().manual_seed(2), centroid=torch.zeros(3, 3, dtype=torch.float64)
+        OracleNet(x0, cfg),
+        None,
+        None,
+        cfg,
+        torch.Generator().manual_seed(2),
+        centroid=torch.zeros(3, 3, dtype=torch.float64),
     )
     torch.testing.assert_close(out.size, size, atol=1e-6, rtol=0)
     torch.testing.assert_close(out.translation, t_rel, atol=1e-6, rtol=0)

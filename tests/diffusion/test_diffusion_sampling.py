@@ -89,7 +89,7 @@ def assert_so3(R: torch.Tensor, atol: float = 1e-5) -> None:
 
 def test_paper_sampling_shapes_and_timesteps():
     net, cond = TinyEpsNet(), make_cond(3)
-    out = sample_poses(net, cond, preset("paper"), gen())
+    out = sample_poses(net, cond, None, preset("paper"), gen())
     assert [c[0] for c in net.calls] == [500, 0]
     assert out.timesteps.tolist() == [500, 0]
     assert out.hypotheses.shape == (3, 1, 15)
@@ -104,20 +104,20 @@ def test_paper_sampling_shapes_and_timesteps():
 
 def test_project_rotation_gives_proper_rotations():
     cfg = preset("paper", project_rotation=True)
-    out = sample_poses(TinyEpsNet(), make_cond(5), cfg, gen(1))
+    out = sample_poses(TinyEpsNet(), make_cond(5), None, cfg, gen(1))
     assert_so3(out.rotation)
     assert_so3(out.hypothesis_rotation())
-    raw = sample_poses(TinyEpsNet(), make_cond(5), preset("paper"), gen(1))
+    raw = sample_poses(TinyEpsNet(), make_cond(5), None, preset("paper"), gen(1))
     torch.testing.assert_close(out.hypotheses, raw.hypotheses, atol=0, rtol=0)  # projection is post-processing
 
 
 def test_trailing_spacing_and_step_count():
     net = TinyEpsNet()
-    out = sample_poses(net, make_cond(2), DiffusionConfig(timestep_spacing="trailing", sampling_steps=4), gen())
+    out = sample_poses(net, make_cond(2), None, DiffusionConfig(timestep_spacing="trailing", sampling_steps=4), gen())
     assert [c[0] for c in net.calls] == [999, 749, 499, 249]
     assert out.timesteps.tolist() == [999, 749, 499, 249]
     net = TinyEpsNet()
-    sample_poses(net, make_cond(2), DiffusionConfig(sampling_steps=7), gen())
+    sample_poses(net, make_cond(2), None, DiffusionConfig(sampling_steps=7), gen())
     assert len(net.calls) == 7
 
 
@@ -134,7 +134,7 @@ def test_oracle_network_recovers_pose(spacing, steps, schedule):
     t_rel = torch.tensor([[0.01, -0.02, 0.03]], dtype=torch.float64).repeat(B, 1)
     centroid = torch.tensor([[0.1, 0.0, 0.7]], dtype=torch.float64).repeat(B, 1)
     net = OracleEpsNet(pack_pose(size, t_rel, R), sched.alphas_cumprod, cfg.num_hypotheses)
-    out = sample_poses(net, None, sched, gen(3), centroid=centroid, config=cfg)
+    out = sample_poses(net, None, sched, cfg, gen(3), centroid=centroid)
     torch.testing.assert_close(out.size, size, atol=1e-6, rtol=0)
     torch.testing.assert_close(out.translation, t_rel + centroid, atol=1e-6, rtol=0)
     torch.testing.assert_close(out.rotation, R, atol=1e-6, rtol=0)
@@ -144,7 +144,7 @@ def test_oracle_network_recovers_pose(spacing, steps, schedule):
 def test_multi_hypothesis_one_batched_call_per_step():
     B, K = 3, 6
     net, cond = TinyEpsNet(), make_cond(B)
-    out = sample_poses(net, cond, preset("improved", num_hypotheses=K), gen())
+    out = sample_poses(net, cond, None, preset("improved", num_hypotheses=K), gen())
     assert net.calls == [(999, (B * K, 15)), (499, (B * K, 15))]
     assert net.expand_calls == 1
     assert out.hypotheses.shape == (B, K, 15) and out.num_hypotheses == K
@@ -161,10 +161,10 @@ def test_hypotheses_are_independent_per_object():
     cond = make_cond(B)
     noise = torch.randn(B, K, 15, generator=gen(5))
     cfg = DiffusionConfig(num_hypotheses=K, aggregate_translation="mean")
-    out = sample_poses(TinyEpsNet(), cond, cfg, noise=noise)
+    out = sample_poses(TinyEpsNet(), cond, None, cfg, noise=noise)
     for b in range(B):
         single = Cond(cond.feat[b : b + 1].repeat(K, 1), cond.centroid[b : b + 1].repeat(K, 1))
-        ref = sample_poses(TinyEpsNet(), single, DiffusionConfig(), noise=noise[b][:, None, :])
+        ref = sample_poses(TinyEpsNet(), single, None, DiffusionConfig(), noise=noise[b][:, None, :])
         torch.testing.assert_close(out.hypotheses[b], ref.hypotheses[:, 0], atol=1e-6, rtol=0)
     torch.testing.assert_close(out.translation, out.hypothesis_translation().mean(dim=1))
 
@@ -172,9 +172,9 @@ def test_hypotheses_are_independent_per_object():
 def test_expand_fallback_for_conditions_without_expand():
     B, K = 2, 3
     cond = make_cond(B)
-    a = sample_poses(TinyEpsNet(), cond, DiffusionConfig(num_hypotheses=K), gen(2))
+    a = sample_poses(TinyEpsNet(), cond, None, DiffusionConfig(num_hypotheses=K), gen(2))
     net = TinyEpsNet(with_expand=False)
-    b = sample_poses(net, cond, DiffusionConfig(num_hypotheses=K), gen(2))
+    b = sample_poses(net, cond, None, DiffusionConfig(num_hypotheses=K), gen(2))
     torch.testing.assert_close(a.hypotheses, b.hypotheses, atol=0, rtol=0)
     assert torch.equal(expand_condition(None, torch.arange(2), 2), torch.tensor([0, 0, 1, 1]))
     assert expand_condition(None, {"x": torch.arange(2)}, 2)["x"].tolist() == [0, 0, 1, 1]
@@ -184,9 +184,9 @@ def test_expand_fallback_for_conditions_without_expand():
 
 def test_reproducible_by_seed():
     cfg = preset("improved", num_hypotheses=4)
-    a = sample_poses(TinyEpsNet(), make_cond(3), cfg, gen(42))
-    b = sample_poses(TinyEpsNet(), make_cond(3), cfg, gen(42))
-    c = sample_poses(TinyEpsNet(), make_cond(3), cfg, gen(43))
+    a = sample_poses(TinyEpsNet(), make_cond(3), None, cfg, gen(42))
+    b = sample_poses(TinyEpsNet(), make_cond(3), None, cfg, gen(42))
+    c = sample_poses(TinyEpsNet(), make_cond(3), None, cfg, gen(43))
     for field in ("hypotheses", "size", "translation", "rotation", "translation_std", "rotation_spread_deg"):
         assert torch.equal(getattr(a, field), getattr(b, field)), field
     assert not torch.equal(a.hypotheses, c.hypotheses)
@@ -195,29 +195,31 @@ def test_reproducible_by_seed():
 def test_explicit_noise_matches_generator():
     B, K = 3, 2
     cfg = DiffusionConfig(num_hypotheses=K)
-    drawn = sample_poses(TinyEpsNet(), make_cond(B), cfg, gen(9))
+    drawn = sample_poses(TinyEpsNet(), make_cond(B), None, cfg, gen(9))
     noise = torch.randn((B, K, 15), generator=gen(9))
-    given = sample_poses(TinyEpsNet(), make_cond(B), cfg, noise=noise)
+    given = sample_poses(TinyEpsNet(), make_cond(B), None, cfg, noise=noise)
     torch.testing.assert_close(drawn.hypotheses, given.hypotheses, atol=0, rtol=0)
     with pytest.raises(ValueError):
-        sample_poses(TinyEpsNet(), make_cond(B), cfg, noise=noise[:, :1])
+        sample_poses(TinyEpsNet(), make_cond(B), None, cfg, noise=noise[:, :1])
     with pytest.raises(ValueError):
-        sample_poses(TinyEpsNet(), make_cond(B), cfg)  # neither generator nor noise
+        sample_poses(TinyEpsNet(), make_cond(B), None, cfg)  # neither generator nor noise
 
 
 def test_centroid_from_condition_or_argument():
     cond = make_cond(2)
-    a = sample_poses(TinyEpsNet(), cond, DiffusionConfig(), gen(0))
+    a = sample_poses(TinyEpsNet(), cond, None, DiffusionConfig(), gen(0))
     shift = torch.tensor([[1.0, 2.0, 3.0]]).repeat(2, 1)
-    b = sample_poses(TinyEpsNet(), cond, DiffusionConfig(), gen(0), centroid=cond.centroid + shift)
+    b = sample_poses(TinyEpsNet(), cond, None, DiffusionConfig(), gen(0), centroid=cond.centroid + shift)
     torch.testing.assert_close(b.translation, a.translation + shift)
     torch.testing.assert_close(b.hypotheses, a.hypotheses)
     with pytest.raises(ValueError, match="centroid"):
-        sample_poses(TinyEpsNet(), cond.feat, DiffusionConfig(), gen(0))
+        sample_poses(TinyEpsNet(), cond.feat, None, DiffusionConfig(), gen(0))
 
 
 def test_follows_input_dtype():
-    out = sample_poses(TinyEpsNet().double(), make_cond(2, torch.float64), DiffusionConfig(num_hypotheses=2), gen())
+    out = sample_poses(
+        TinyEpsNet().double(), make_cond(2, torch.float64), None, DiffusionConfig(num_hypotheses=2), gen()
+    )
     assert out.hypotheses.dtype == out.translation.dtype == out.rotation.dtype == torch.float64
 
 
@@ -225,7 +227,7 @@ def test_symmetric_objects_aggregate_y_axes():
     B, K = 3, 5
     cats = torch.tensor([1, 3, 6])  # bottle (symmetric), camera, mug with hidden handle
     hv = torch.tensor([True, True, False])
-    out = sample_poses(TinyEpsNet(), make_cond(B), preset("improved", num_hypotheses=K), gen(4), categories=cats,
+    out = sample_poses(TinyEpsNet(), make_cond(B), None, preset("improved", num_hypotheses=K), gen(4), categories=cats,
                        handle_visible=hv)  # fmt: skip
     assert out.symmetric.tolist() == [True, False, True]
     Rh = out.hypothesis_rotation()
@@ -233,7 +235,7 @@ def test_symmetric_objects_aggregate_y_axes():
     for b in (0, 2):
         torch.testing.assert_close(out.rotation[b, :, 1], y[b] / y[b].norm(), atol=1e-5, rtol=0)
     off = preset("improved", num_hypotheses=K, symmetric_aggregation=False)
-    plain = sample_poses(TinyEpsNet(), make_cond(B), off, gen(4), categories=cats, handle_visible=hv)
+    plain = sample_poses(TinyEpsNet(), make_cond(B), None, off, gen(4), categories=cats, handle_visible=hv)
     assert plain.symmetric.tolist() == [False, False, False]
     torch.testing.assert_close(plain.rotation[1], out.rotation[1])
 
@@ -253,9 +255,9 @@ def test_symmetric_aggregate_ignores_hypothesis_turns_end_to_end():
             super().__init__(x0, sched.alphas_cumprod, 1)  # row k = hypothesis k of the single object
 
     centroid = torch.zeros(1, 3, dtype=torch.float64)
-    sym = sample_poses(PerHypothesisOracle(), None, sched, gen(), centroid=centroid, config=cfg,
+    sym = sample_poses(PerHypothesisOracle(), None, sched, cfg, gen(), centroid=centroid,
                        symmetric=torch.tensor([True]))  # fmt: skip
-    asym = sample_poses(PerHypothesisOracle(), None, sched, gen(), centroid=centroid, config=cfg)
+    asym = sample_poses(PerHypothesisOracle(), None, sched, cfg, gen(), centroid=centroid)
     assert sym.rotation_spread_deg[0] < 1e-4 and asym.rotation_spread_deg[0] > 10
     torch.testing.assert_close(sym.rotation[0, :, 1], torch.as_tensor(R0[:, 1]), atol=1e-6, rtol=0)
 
@@ -281,16 +283,18 @@ def test_denoise_plain_loop_and_scheduler_checks():
 
 def test_scheduler_argument_and_eta_noise_from_generator():
     cfg = DiffusionConfig(eta=1.0, sampling_steps=4)
-    a = sample_poses(TinyEpsNet(), make_cond(2), cfg, gen(1))
-    b = sample_poses(TinyEpsNet(), make_cond(2), cfg, gen(1))
+    a = sample_poses(TinyEpsNet(), make_cond(2), None, cfg, gen(1))
+    b = sample_poses(TinyEpsNet(), make_cond(2), None, cfg, gen(1))
     assert torch.equal(a.hypotheses, b.hypotheses)
-    det = sample_poses(TinyEpsNet(), make_cond(2), cfg.replace(eta=0.0), gen(1))
+    det = sample_poses(TinyEpsNet(), make_cond(2), None, cfg.replace(eta=0.0), gen(1))
     assert not torch.equal(a.hypotheses, det.hypotheses)
     sched = make_sampling_scheduler(cfg.replace(eta=0.0))
-    via_sched = sample_poses(TinyEpsNet(), make_cond(2), sched, gen(1), config=cfg.replace(eta=0.0))
+    via_sched = sample_poses(TinyEpsNet(), make_cond(2), sched, cfg.replace(eta=0.0), gen(1))
     assert torch.equal(via_sched.hypotheses, det.hypotheses)
-    with pytest.raises(ValueError):
-        sample_poses(TinyEpsNet(), make_cond(2), cfg, gen(1), config=DiffusionConfig())
+    with pytest.raises(TypeError, match="scheduler must be a DDIM scheduler"):
+        sample_poses(TinyEpsNet(), make_cond(2), cfg, DiffusionConfig(), gen(1))
+    with pytest.raises(TypeError, match="config must be a DiffusionConfig"):
+        sample_poses(TinyEpsNet(), make_cond(2), sched, None, gen(1))
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
@@ -302,7 +306,7 @@ def test_runs_on_the_inputs_device():
     cond = Cond(cond.feat.to(dev), cond.centroid.to(dev))
     g = torch.Generator(device=dev).manual_seed(0)
     cats = torch.tensor([1, 3, 6], device=dev)
-    out = sample_poses(net, cond, preset("improved", num_hypotheses=4), g, categories=cats)
+    out = sample_poses(net, cond, None, preset("improved", num_hypotheses=4), g, categories=cats)
     assert out.rotation.device.type == out.translation.device.type == out.rotation_spread_deg.device.type == "cuda"
     sched = make_train_scheduler(DiffusionConfig())
     R = torch.eye(3, device=dev).repeat(3, 1, 1)
@@ -326,7 +330,7 @@ def test_with_the_real_network_compact():
     net.register_forward_pre_hook(lambda _m, args: batch_sizes.append(args[0].shape[0]))
     with torch.no_grad():
         cond = net.encode(rgb, points)
-    out = sample_poses(net, cond, preset("improved", num_hypotheses=K), g, categories=torch.tensor([1, 5]))
+    out = sample_poses(net, cond, None, preset("improved", num_hypotheses=K), g, categories=torch.tensor([1, 5]))
     assert batch_sizes == [B * K, B * K]  # one batched call per DDIM step
     torch.testing.assert_close(out.centroid, points.mean(dim=1))
     assert out.hypotheses.shape == (B, K, 15) and torch.isfinite(out.hypotheses).all()

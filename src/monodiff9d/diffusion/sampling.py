@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 import torch
+from diffusers import DDIMScheduler
 
 from monodiff9d.diffusion.aggregate import (
     aggregate_rotations,
@@ -193,7 +194,8 @@ def _find_centroid(cond: Any, centroid: torch.Tensor | None) -> torch.Tensor:
 def sample_poses(
     net: EpsNet,
     cond: Any,
-    scheduler_or_config: Any,
+    scheduler: DDIMScheduler | None,
+    config: DiffusionConfig,
     generator: torch.Generator | None = None,
     *,
     num_hypotheses: int | None = None,
@@ -202,7 +204,6 @@ def sample_poses(
     handle_visible: torch.Tensor | np.ndarray | None = None,
     symmetric: torch.Tensor | None = None,
     noise: torch.Tensor | None = None,
-    config: DiffusionConfig | None = None,
     return_steps: bool = False,
 ) -> PoseSamples:
     """Sample K pose hypotheses per object with DDIM and aggregate them.
@@ -210,8 +211,11 @@ def sample_poses(
     Args:
         net: the epsilon network, ``(x_t (N, 15), t (N,) int64, cond) -> eps (N, 15)``.
         cond: the condition of the B objects (e.g. ``MonoDiff9DNet.encode(rgb, points)``), expanded here.
-        scheduler_or_config: a :class:`DiffusionConfig` (a fresh DDIM scheduler is built from it) or a
-            diffusers ``DDIMScheduler`` with timesteps set (post-processing then follows ``config``).
+        scheduler: a diffusers ``DDIMScheduler`` with timesteps set (e.g. one
+            :func:`~monodiff9d.diffusion.schedule.make_sampling_scheduler` built from ``config``, reused across
+            calls: it is used as it is), or ``None`` to build a fresh one from ``config``.
+        config: the diffusion config: DDIM ``eta``, the default K and the post-processing (rotation
+            projection, aggregation); also the schedule and timesteps when ``scheduler`` is ``None``.
         generator: the source of the initial noise (and of the DDIM noise when eta > 0); a
             ``torch.Generator`` on the centroid's device. Not needed when ``noise`` is given and eta = 0.
         num_hypotheses: K; default ``config.num_hypotheses``.
@@ -222,20 +226,18 @@ def sample_poses(
         symmetric: (B,) bool, overrides ``categories``/``handle_visible`` when given (all ignored when
             ``config.symmetric_aggregation`` is off).
         noise: explicit initial samples x_T, (B, K, 15) or for K = 1 also (B, 15), instead of drawing them.
-        config: the post-processing config when a scheduler is passed (default ``DiffusionConfig()``);
-            when ``scheduler_or_config`` is a config, it must be ``None`` or the same.
         return_steps: keep every step's input, eps, x0 and output in ``PoseSamples.steps``.
     Returns:
         :class:`PoseSamples`.
+    Raises:
+        TypeError: ``config`` is not a :class:`DiffusionConfig`, or one was passed as ``scheduler``.
     """
-    if isinstance(scheduler_or_config, DiffusionConfig):
-        if config is not None and config != scheduler_or_config:
-            raise ValueError("sample_poses: got two different configs")
-        config = scheduler_or_config
+    if not isinstance(config, DiffusionConfig):
+        raise TypeError(f"sample_poses: config must be a DiffusionConfig, got {type(config).__name__}")
+    if isinstance(scheduler, DiffusionConfig):
+        raise TypeError("sample_poses: scheduler must be a DDIM scheduler or None; pass the DiffusionConfig as config")
+    if scheduler is None:
         scheduler = make_sampling_scheduler(config)
-    else:
-        scheduler = scheduler_or_config
-        config = DiffusionConfig() if config is None else config
     K = config.num_hypotheses if num_hypotheses is None else int(num_hypotheses)
     if K < 1:
         raise ValueError(f"sample_poses: num_hypotheses must be >= 1, got {K}")

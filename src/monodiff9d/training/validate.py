@@ -41,7 +41,7 @@ def predict_objects(
     cond = model.encode(rgb, points)
     if model.config.diffusion:
         sched = scheduler if scheduler is not None else make_sampling_scheduler(diffusion)
-        out = sample_poses(model, cond, sched, generator, categories=categories, config=diffusion)
+        out = sample_poses(model, cond, sched, diffusion, generator, categories=categories)
         R, t, s = out.rotation, out.translation, out.size
     else:
         s, t_rel, R = unpack_pose(model.regress(cond))
