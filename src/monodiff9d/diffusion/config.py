@@ -46,12 +46,33 @@ def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
 class DiffusionConfig:
     """Schedules, sampler, post-processing and loss of the 15-d pose diffusion.
 
+    One flat dataclass, because YAML configs and checkpoints store these fields flat; the fields come in
+    four groups, in this order:
+
+    1. **Noise schedule** (training and sampling; ``make_train_scheduler`` and ``make_sampling_scheduler``):
+       ``num_train_timesteps``, ``beta_schedule``, ``beta_start``, ``beta_end``.
+    2. **Network output and loss** (training; the output type also tells the DDIM step how to read the
+       network): ``prediction_type``, ``loss``.
+    3. **DDIM sampler** (inference; ``make_sampling_scheduler`` and :func:`~monodiff9d.diffusion.sampling.denoise`):
+       ``sampling_steps``, ``timestep_spacing``, ``clip_sample``, ``clip_sample_range``, ``set_alpha_to_one``,
+       ``eta``.
+    4. **Post-processing** of the samples (inference; :func:`~monodiff9d.diffusion.sampling.sample_poses`):
+       ``num_hypotheses``, ``aggregate_translation``, ``aggregate_size``, ``symmetric_aggregation``,
+       ``project_rotation``.
+
     Attributes:
         num_train_timesteps: T of the forward process q(x_t | x_0); training draws t in [0, T).
         beta_schedule: ``'linear'`` (betas ``linspace(beta_start, beta_end, T)``, the official code)
             or ``'squaredcos_cap_v2'`` (the cosine alpha-bar of Nichol & Dhariwal, the paper's text;
             ``beta_start``/``beta_end`` are then unused).
         beta_start, beta_end: end points of the linear schedule.
+        prediction_type: what the network outputs: ``'epsilon'`` (the noise; the paper and the official code),
+            ``'sample'`` (x0 itself) or ``'v_prediction'`` (``v = sqrt(a_t) eps - sqrt(1 - a_t) x0``, Salimans &
+            Ho 2022). The loss compares the network output with the matching target; diffusers' DDIM step
+            converts each to x0 and eps. Not the paper's method for the last two: an option for experiments.
+        loss: ``'official'`` (sum over size, translation, rotation of the batch mean of the non-squared L2
+            norm of the noise error, rotation by column) or ``'squared'`` (batch mean of ``||eps - eps_theta||^2``
+            over the 15 components, Ho et al. 2020 Eq. 14). See :func:`monodiff9d.diffusion.loss.noise_loss`.
         sampling_steps: S, the number of DDIM steps (network evaluations) at inference.
         timestep_spacing: ``'leading'`` (``arange(S) * (T // S)`` reversed: [500, 0] for S=2, the
             official choice) or ``'trailing'`` (``round(arange(T, 0, -T/S)) - 1``: [999, 499] for S=2).
@@ -62,38 +83,35 @@ class DiffusionConfig:
         set_alpha_to_one: the last DDIM step uses alpha-bar_prev = 1 (it returns the clipped x0 itself).
         eta: DDIM stochasticity (0 = deterministic DDIM, Song et al. 2021 Eq. 12; 1 = DDPM-like). Any
             noise it needs is drawn from the generator passed to the sampler.
-        project_rotation: project the final rotation (and each hypothesis) onto SO(3) by SVD. ``False``
-            returns the raw 3x3 matrix as the official code does (parity).
-        loss: ``'official'`` (sum over size, translation, rotation of the batch mean of the non-squared L2
-            norm of the noise error, rotation by column) or ``'squared'`` (batch mean of ``||eps - eps_theta||^2``
-            over the 15 components, Ho et al. 2020 Eq. 14). See :func:`monodiff9d.diffusion.loss.noise_loss`.
-        prediction_type: what the network outputs: ``'epsilon'`` (the noise; the paper and the official code),
-            ``'sample'`` (x0 itself) or ``'v_prediction'`` (``v = sqrt(a_t) eps - sqrt(1 - a_t) x0``, Salimans &
-            Ho 2022). The loss compares the network output with the matching target; diffusers' DDIM step
-            converts each to x0 and eps. Not the paper's method for the last two: an option for experiments.
         num_hypotheses: K samples per object at inference, drawn in one batched pass.
         aggregate_translation, aggregate_size: how the K translations / sizes are combined.
         symmetric_aggregation: average only the y axes of y-symmetric objects (bottle, bowl, can, mugs with
             a hidden handle), whose turn about y is undetermined. ``False`` treats every object as asymmetric.
+        project_rotation: project the final rotation (and each hypothesis) onto SO(3) by SVD. ``False``
+            returns the raw 3x3 matrix as the official code does (parity).
     """
 
+    # --- 1. noise schedule (training and sampling) ---------------------------------------------
     num_train_timesteps: int = 1000
     beta_schedule: BetaSchedule = "linear"
     beta_start: float = 1e-4
     beta_end: float = 0.02
+    # --- 2. network output and loss (training) -------------------------------------------------
+    prediction_type: PredictionType = "epsilon"
+    loss: LossKind = "official"
+    # --- 3. DDIM sampler (inference) -----------------------------------------------------------
     sampling_steps: int = 2
     timestep_spacing: TimestepSpacing = "leading"
     clip_sample: bool = True
     clip_sample_range: float = 1.0
     set_alpha_to_one: bool = True
     eta: float = 0.0
-    project_rotation: bool = True
-    loss: LossKind = "official"
-    prediction_type: PredictionType = "epsilon"
+    # --- 4. post-processing of the samples (inference) -----------------------------------------
     num_hypotheses: int = 1
     aggregate_translation: Reduction = "mean"
     aggregate_size: Reduction = "mean"
     symmetric_aggregation: bool = True
+    project_rotation: bool = True
 
     def __post_init__(self) -> None:
         _check_choice("beta_schedule", self.beta_schedule, BETA_SCHEDULES)
