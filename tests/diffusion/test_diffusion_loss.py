@@ -8,11 +8,8 @@ import pytest
 import torch
 from torch import nn
 
-from monodiff9d.data.batch import ObjectBatch
 from monodiff9d.diffusion import (
     DiffusionConfig,
-    batch_training_targets,
-    denoising_loss,
     make_train_scheduler,
     noise_loss,
     training_targets,
@@ -151,21 +148,6 @@ def test_training_targets_follow_dtype_and_explicit_inputs():
         training_targets(sched, size, t, R, c, None, timesteps=ts[:2], noise=noise)
 
 
-def test_batch_training_targets_uses_point_centroid():
-    sched = make_train_scheduler(DiffusionConfig())
-    size, t, R, _ = _labels(2)
-    points = torch.randn(2, 50, 3) * 0.02 + t[:, None, :]
-    batch = ObjectBatch(
-        rgb=torch.zeros(2, 3, 8, 8), points=points, category=torch.tensor([1, 3]), rotation=R, translation=t, size=size
-    )
-    kw = {"timesteps": torch.tensor([3, 4]), "noise": torch.zeros(2, 15)}
-    out = batch_training_targets(sched, batch, None, **kw)
-    ref = training_targets(sched, size, t, R, points.mean(dim=1), None, **kw)
-    torch.testing.assert_close(out.x_t, ref.x_t)
-    with pytest.raises(ValueError):
-        batch_training_targets(sched, ObjectBatch(rgb=batch.rgb, points=points, category=batch.category), None)
-
-
 class TinyEpsNet(nn.Module):
     """A real (tiny) epsilon predictor: a linear map of [x_t, t / T, condition]."""
 
@@ -178,7 +160,7 @@ class TinyEpsNet(nn.Module):
 
 
 @pytest.mark.parametrize("kind", ["official", "squared"])
-def test_denoising_loss_trains_a_real_network(kind):
+def test_noise_loss_trains_a_real_network(kind):
     torch.manual_seed(0)  # module initialisation only
     net = TinyEpsNet()
     cfg = DiffusionConfig(loss=kind)
@@ -189,7 +171,8 @@ def test_denoising_loss_trains_a_real_network(kind):
     opt = torch.optim.SGD(net.parameters(), lr=0.05)
     losses = []
     for _ in range(60):
-        loss, targets = denoising_loss(net, cond, sched, size, t, R, c, gen, cfg)
+        targets = training_targets(sched, size, t, R, c, gen)  # as the trainer's step: noise, predict, compare
+        loss = noise_loss(net(targets.x_t, targets.timesteps, cond), targets.target, cfg.loss)
         assert loss.ndim == 0 and targets.x_t.shape == (8, 15)
         opt.zero_grad()
         loss.backward()

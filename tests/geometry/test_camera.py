@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from monodiff9d.geometry import CAMERA25, PRESETS, REAL275, Intrinsics, backproject, project
+from monodiff9d.geometry import CAMERA25, PRESETS, REAL275, Intrinsics, backproject, backproject_pixels, project
 
 SMALL = Intrinsics(fx=10.0, fy=12.0, cx=1.5, cy=1.0, width=4, height=3)
 
@@ -85,6 +85,18 @@ def test_scaled_is_consistent_with_resizing_pixels(sx, sy, rng):
     for f in ("fx", "fy", "cx", "cy"):
         assert getattr(back, f) == pytest.approx(getattr(REAL275, f), rel=1e-12)
     assert (back.width, back.height) == (640, 480)
+
+
+@pytest.mark.parametrize("s", [0.5, 2.0, 0.3])
+def test_scaled_backprojects_resized_pixels_to_the_same_points(s, rng):
+    """An image resized by ``s`` keeps its 3D content: a resized pixel back-projected with the scaled
+    camera gives the point that the original pixel gives with the original camera (what running the
+    pipeline on a rescaled image with ``scaled`` intrinsics relies on)."""
+    v, u = rng.integers(0, 480, 50), rng.integers(0, 640, 50)
+    z = rng.uniform(0.3, 2.0, 50)
+    scaled = REAL275.scaled(s)
+    resized = backproject_pixels((v + 0.5) * s - 0.5, (u + 0.5) * s - 0.5, z, scaled)
+    np.testing.assert_allclose(resized, backproject_pixels(v, u, z, REAL275), rtol=0, atol=1e-12)
 
 
 # --------------------------------------------------------------------------------------------

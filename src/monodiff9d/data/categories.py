@@ -38,7 +38,6 @@ CATEGORIES: tuple[Category, ...] = (
 
 # The synset list of every NOCS evaluator: index = class id, 'BG' at 0.
 SYNSET_NAMES: tuple[str, ...] = ("BG", *(c.name for c in CATEGORIES))
-NUM_CATEGORIES = len(CATEGORIES)
 
 _BY_ID = {c.id: c for c in CATEGORIES}
 _BY_NAME = {c.name: c for c in CATEGORIES}

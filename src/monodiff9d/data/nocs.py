@@ -54,7 +54,6 @@ RESULTS_SUBDIRS: Mapping[tuple[str, str], str] = {
     ("Real", "test"): "real_test",
     ("Real", "train"): "real_train",
 }
-FRAME_FILES: tuple[str, ...] = ("color.png", "depth.png", "mask.png", "label.pkl")
 
 
 def _canonical_folder(dataset: str) -> str:

@@ -20,8 +20,6 @@ from monodiff9d.diffusion.aggregate import (
 from monodiff9d.diffusion.config import PRESETS, DiffusionConfig, preset
 from monodiff9d.diffusion.loss import (
     TrainingTargets,
-    batch_training_targets,
-    denoising_loss,
     noise_loss,
     training_targets,
 )
@@ -36,10 +34,8 @@ __all__ = [
     "TrainingTargets",
     "aggregate_rotations",
     "alphas_cumprod",
-    "batch_training_targets",
     "chordal_mean",
     "denoise",
-    "denoising_loss",
     "expand_condition",
     "frame_from_y_axis",
     "make_sampling_scheduler",

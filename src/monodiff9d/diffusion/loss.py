@@ -9,13 +9,11 @@ of the object's points (the official code diffuses ``gt_t - mean(points)``).
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import torch
 
-from monodiff9d.data.batch import ObjectBatch
-from monodiff9d.diffusion.config import LOSS_KINDS, DiffusionConfig
+from monodiff9d.diffusion.config import LOSS_KINDS
 from monodiff9d.model.pose import POSE_DIM, ROTATION, SIZE, TRANSLATION, pack_pose
 
 
@@ -130,51 +128,3 @@ def training_targets(
     else:
         raise ValueError(f"training_targets: unsupported scheduler prediction_type {kind!r}")
     return TrainingTargets(x_t=x_t, timesteps=timesteps, noise=noise, target=target)
-
-
-def batch_training_targets(
-    scheduler: Any,
-    batch: ObjectBatch,
-    generator: torch.Generator | None,
-    centroid: torch.Tensor | None = None,
-    **kwargs: Any,
-) -> TrainingTargets:
-    """:func:`training_targets` for a labelled :class:`ObjectBatch`.
-
-    ``centroid`` defaults to ``batch.points.mean(dim=1)``; pass the network condition's centroid when the
-    network centres the points differently.
-    """
-    size, translation, rotation = batch.size, batch.translation, batch.rotation
-    if size is None or translation is None or rotation is None:
-        raise ValueError("batch_training_targets: the batch has no size/translation/rotation labels")
-    if centroid is None:
-        centroid = batch.points.mean(dim=1)
-    return training_targets(scheduler, size, translation, rotation, centroid, generator, **kwargs)
-
-
-def denoising_loss(
-    net: Callable[[torch.Tensor, torch.Tensor, Any], torch.Tensor],
-    cond: Any,
-    scheduler: Any,
-    size: torch.Tensor,
-    translation: torch.Tensor,
-    rotation: torch.Tensor,
-    centroid: torch.Tensor,
-    generator: torch.Generator | None,
-    config: DiffusionConfig | str = "official",
-    **kwargs: Any,
-) -> tuple[torch.Tensor, TrainingTargets]:
-    """One training step's loss: noise the labels, ``eps_theta = net(x_t, t, cond)``, :func:`noise_loss`.
-
-    Args:
-        net: any callable ``(x_t (B, 15), t (B,) int64, cond) -> eps (B, 15)``.
-        cond: the network's condition for the B objects (opaque here).
-        config: a :class:`DiffusionConfig` (its ``loss`` is used) or the loss kind itself.
-        Others as in :func:`training_targets`.
-    Returns:
-        ``(loss (), targets)``.
-    """
-    kind = config.loss if isinstance(config, DiffusionConfig) else config
-    targets = training_targets(scheduler, size, translation, rotation, centroid, generator, **kwargs)
-    pred = net(targets.x_t, targets.timesteps, cond)
-    return noise_loss(pred, targets.target, kind), targets

@@ -17,8 +17,6 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any, Literal
 
-from monodiff9d.model.pose import POSE_DIM
-
 BlockType = Literal["transformer", "mlp"]
 SkipType = Literal["concat", "residual", "none"]
 RgbBackbone = Literal["resnet18", "tiny_cnn"]
@@ -155,10 +153,6 @@ class ModelConfig:
     def num_skips(self) -> int:
         """Skip connections per denoiser: block ``depth//2 + k`` takes block ``depth//2 - k``, k = 1..depth//2."""
         return self.depth // 2
-
-    @property
-    def pose_dim(self) -> int:
-        return POSE_DIM
 
     # --- presets -------------------------------------------------------------------------------
     @classmethod
