@@ -10,20 +10,16 @@ from monodiff9d.diffusion.aggregate import (
     aggregate_rotations,
     chordal_mean,
     frame_from_y_axis,
-    geodesic_angle_stable,
     mean_y_axis,
     reduce_hypotheses,
     rotation_spread_deg,
     symmetric_chordal_mean,
     symmetry_mask,
     vector_spread,
-    y_axis_angle_stable,
 )
 from monodiff9d.diffusion.config import PRESETS, DiffusionConfig, preset
 from monodiff9d.diffusion.loss import (
     TrainingTargets,
-    batch_training_targets,
-    denoising_loss,
     noise_loss,
     training_targets,
 )
@@ -38,13 +34,10 @@ __all__ = [
     "TrainingTargets",
     "aggregate_rotations",
     "alphas_cumprod",
-    "batch_training_targets",
     "chordal_mean",
     "denoise",
-    "denoising_loss",
     "expand_condition",
     "frame_from_y_axis",
-    "geodesic_angle_stable",
     "make_sampling_scheduler",
     "make_train_scheduler",
     "mean_y_axis",
@@ -57,5 +50,4 @@ __all__ = [
     "symmetry_mask",
     "training_targets",
     "vector_spread",
-    "y_axis_angle_stable",
 ]

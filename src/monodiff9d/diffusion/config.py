@@ -50,12 +50,40 @@ def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
 class DiffusionConfig:
     """Schedules, sampler, post-processing and loss of the 15-d pose diffusion.
 
+    One flat dataclass, because YAML configs and checkpoints store these fields flat; the fields come in
+    four groups, in this order:
+
+    1. **Noise schedule and diffused units** (training and sampling; ``make_train_scheduler`` and
+       ``make_sampling_scheduler``): ``num_train_timesteps``, ``beta_schedule``, ``beta_start``, ``beta_end``,
+       ``size_scale``, ``translation_scale``.
+    2. **Network output and loss** (training; the output type also tells the DDIM step how to read the
+       network): ``prediction_type``, ``loss``.
+    3. **DDIM sampler** (inference; ``make_sampling_scheduler`` and :func:`~monodiff9d.diffusion.sampling.denoise`):
+       ``sampling_steps``, ``timestep_spacing``, ``clip_sample``, ``clip_sample_range``, ``set_alpha_to_one``,
+       ``eta``.
+    4. **Post-processing** of the samples (inference; :func:`~monodiff9d.diffusion.sampling.sample_poses`):
+       ``num_hypotheses``, ``aggregate_translation``, ``aggregate_size``, ``symmetric_aggregation``,
+       ``project_rotation``.
+
     Attributes:
         num_train_timesteps: T of the forward process q(x_t | x_0); training draws t in [0, T).
         beta_schedule: ``'linear'`` (betas ``linspace(beta_start, beta_end, T)``, the official code)
             or ``'squaredcos_cap_v2'`` (the cosine alpha-bar of Nichol & Dhariwal, the paper's text;
             ``beta_start``/``beta_end`` are then unused).
         beta_start, beta_end: end points of the linear schedule.
+        size_scale, translation_scale: metres per diffused unit of the size and of the centred translation.
+            The forward process adds unit-variance noise, so in metres (1.0, the official code) a few
+            centimetres of translation offset are buried under the noise at almost every t; dividing
+            by about their spread (e.g. 0.1 m and 0.05 m) puts every part of x0 on the unit scale the
+            noise schedule assumes. Training divides x0 by them, sampling multiplies the result back;
+            x0 clipping acts in the diffused units.
+        prediction_type: what the network outputs: ``'epsilon'`` (the noise; the paper and the official code),
+            ``'sample'`` (x0 itself) or ``'v_prediction'`` (``v = sqrt(a_t) eps - sqrt(1 - a_t) x0``, Salimans &
+            Ho 2022). The loss compares the network output with the matching target; diffusers' DDIM step
+            converts each to x0 and eps. Not the paper's method for the last two: an option for experiments.
+        loss: ``'official'`` (sum over size, translation, rotation of the batch mean of the non-squared L2
+            norm of the noise error, rotation by column) or ``'squared'`` (batch mean of ``||eps - eps_theta||^2``
+            over the 15 components, Ho et al. 2020 Eq. 14). See :func:`monodiff9d.diffusion.loss.noise_loss`.
         sampling_steps: S, the number of DDIM steps (network evaluations) at inference.
         timestep_spacing: ``'leading'`` (``arange(S) * (T // S)`` reversed: [500, 0] for S=2, the
             official choice) or ``'trailing'`` (``round(arange(T, 0, -T/S)) - 1``: [999, 499] for S=2).
@@ -66,46 +94,37 @@ class DiffusionConfig:
         set_alpha_to_one: the last DDIM step uses alpha-bar_prev = 1 (it returns the clipped x0 itself).
         eta: DDIM stochasticity (0 = deterministic DDIM, Song et al. 2021 Eq. 12; 1 = DDPM-like). Any
             noise it needs is drawn from the generator passed to the sampler.
-        project_rotation: project the final rotation (and each hypothesis) onto SO(3) by SVD. ``False``
-            returns the raw 3x3 matrix as the official code does (parity).
-        loss: ``'official'`` (sum over size, translation, rotation of the batch mean of the non-squared L2
-            norm of the noise error, rotation by column) or ``'squared'`` (batch mean of ``||eps - eps_theta||^2``
-            over the 15 components, Ho et al. 2020 Eq. 14). See :func:`monodiff9d.diffusion.loss.noise_loss`.
-        prediction_type: what the network outputs: ``'epsilon'`` (the noise; the paper and the official code),
-            ``'sample'`` (x0 itself) or ``'v_prediction'`` (``v = sqrt(a_t) eps - sqrt(1 - a_t) x0``, Salimans &
-            Ho 2022). The loss compares the network output with the matching target; diffusers' DDIM step
-            converts each to x0 and eps. Not the paper's method for the last two: an option for experiments.
         num_hypotheses: K samples per object at inference, drawn in one batched pass.
         aggregate_translation, aggregate_size: how the K translations / sizes are combined.
         symmetric_aggregation: average only the y axes of y-symmetric objects (bottle, bowl, can, mugs with
             a hidden handle), whose turn about y is undetermined. ``False`` treats every object as asymmetric.
-        size_scale, translation_scale: metres per diffused unit of the size and of the centred translation.
-            The forward process adds unit-variance noise, so in metres (1.0, the official code) a few
-            centimetres of translation offset are buried under the noise at almost every t; dividing
-            by about their spread (e.g. 0.1 m and 0.05 m) puts every part of x0 on the unit scale the
-            noise schedule assumes. Training divides x0 by them, sampling multiplies the result back;
-            x0 clipping acts in the diffused units.
+        project_rotation: project the final rotation (and each hypothesis) onto SO(3) by SVD. ``False``
+            returns the raw 3x3 matrix as the official code does (parity).
     """
 
+    # --- 1. noise schedule and diffused units (training and sampling) -------------------------
     num_train_timesteps: int = 1000
     beta_schedule: BetaSchedule = "linear"
     beta_start: float = 1e-4
     beta_end: float = 0.02
+    size_scale: float = 1.0
+    translation_scale: float = 1.0
+    # --- 2. network output and loss (training) -------------------------------------------------
+    prediction_type: PredictionType = "epsilon"
+    loss: LossKind = "official"
+    # --- 3. DDIM sampler (inference) -----------------------------------------------------------
     sampling_steps: int = 2
     timestep_spacing: TimestepSpacing = "leading"
     clip_sample: bool = True
     clip_sample_range: float = 1.0
     set_alpha_to_one: bool = True
     eta: float = 0.0
-    project_rotation: bool = True
-    loss: LossKind = "official"
-    prediction_type: PredictionType = "epsilon"
+    # --- 4. post-processing of the samples (inference) -----------------------------------------
     num_hypotheses: int = 1
     aggregate_translation: Reduction = "mean"
     aggregate_size: Reduction = "mean"
     symmetric_aggregation: bool = True
-    size_scale: float = 1.0
-    translation_scale: float = 1.0
+    project_rotation: bool = True
 
     def __post_init__(self) -> None:
         _check_choice("beta_schedule", self.beta_schedule, BETA_SCHEDULES)
@@ -171,9 +190,12 @@ PRESETS: Mapping[str, DiffusionConfig] = MappingProxyType(
 
 
 def preset(name: str, **overrides: object) -> DiffusionConfig:
-    """A named preset (see the module docstring), optionally with some fields overridden."""
-    try:
-        base = PRESETS[name]
-    except KeyError:
-        raise KeyError(f"unknown diffusion preset {name!r}; known: {sorted(PRESETS)}") from None
+    """A named preset (see the module docstring), optionally with some fields overridden.
+
+    Raises:
+        ValueError: an unknown preset name (as :meth:`monodiff9d.model.config.ModelConfig.preset`).
+    """
+    if name not in PRESETS:
+        raise ValueError(f"unknown diffusion preset {name!r}; expected one of {sorted(PRESETS)}")
+    base = PRESETS[name]
     return base.replace(**overrides) if overrides else base

@@ -7,6 +7,7 @@ Conventions: rotation matrices act on column vectors and map object to camera co
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 import numpy as np
 
@@ -20,12 +21,18 @@ def _check_last(x: Array, shape: tuple[int, ...], name: str) -> None:
 
 
 def rotation_6d_to_matrix(d6: Array) -> Array:
-    """Rotation from the continuous 6D representation (Zhou et al., CVPR 2019).
+    """Rotation from the continuous 6D representation of Zhou et al., "On the Continuity of Rotation
+    Representations in Neural Networks", CVPR 2019 (Gram-Schmidt, their Section B).
+
+    Convention: pytorch3d's (``pytorch3d.transforms.rotation_6d_to_matrix``): the two 3-vectors are
+    the first two *rows* of the matrix, and the result stacks ``b1, b2, b3 = b1 x b2`` as rows.
+    (Zhou et al. write them as columns; for ``R`` that is the 6D vector of ``R^T``.)
 
     Args:
-        d6: (..., 6), the first two *columns* of the rotation matrix, concatenated.
+        d6: (..., 6), two 3-vectors ``a1, a2`` (any non-parallel pair).
     Returns:
-        (..., 3, 3) proper rotation matrices; columns are the Gram-Schmidt orthonormalised inputs.
+        (..., 3, 3) proper rotation matrices whose rows are ``b1 = a1 / |a1|``, ``b2`` = ``a2`` made
+        orthogonal to ``b1`` and normalised, ``b3 = b1 x b2``.
     """
     _check_last(d6, (6,), "d6")
     d6 = B.as_float(d6)
@@ -34,13 +41,14 @@ def rotation_6d_to_matrix(d6: Array) -> Array:
     b2 = a2 - (b1 * a2).sum(-1, keepdims=True) * b1
     b2 = b2 / B.norm(b2, keepdims=True)
     b3 = B.cross(b1, b2)
-    return B.stack([b1, b2, b3], axis=-1)
+    return B.stack([b1, b2, b3], axis=-2)
 
 
 def matrix_to_rotation_6d(R: Array) -> Array:
-    """Inverse of :func:`rotation_6d_to_matrix`: (..., 3, 3) -> (..., 6), the first two columns."""
+    """Inverse of :func:`rotation_6d_to_matrix` (pytorch3d's convention): (..., 3, 3) -> (..., 6), the
+    first two *rows* ``R[..., 0, :], R[..., 1, :]`` concatenated."""
     _check_last(R, (3, 3), "R")
-    return B.stack([R[..., :, 0], R[..., :, 1]], axis=-2).reshape(*R.shape[:-2], 6)
+    return B.stack([R[..., 0, :], R[..., 1, :]], axis=-2).reshape(*R.shape[:-2], 6)  # a copy, never a view
 
 
 def project_to_so3(M: Array) -> Array:
@@ -61,36 +69,65 @@ def project_to_so3(M: Array) -> Array:
     return (U * D[..., None, :]) @ Vh
 
 
-def geodesic_angle(R1: Array, R2: Array) -> Array:
-    """Geodesic distance on SO(3) in radians, ``acos((tr(R1 R2^T) - 1) / 2)``, in [0, pi].
+AngleFormula = Literal["acos", "chord"]
 
-    The cosine is clamped to [-1, 1] before ``acos``: round-off on near-identical rotations would
-    otherwise give NaN (the published NOCS evaluator's behaviour for exact copies).
+
+def _check_formula(formula: str) -> None:
+    if formula not in ("acos", "chord"):
+        raise ValueError(f"formula: expected 'acos' or 'chord', got {formula!r}")
+
+
+def geodesic_angle(R1: Array, R2: Array, *, formula: AngleFormula = "acos") -> Array:
+    """Geodesic distance on SO(3) in radians, in [0, pi]: the angle of the rotation ``R1 R2^T``.
+
+    Two formulas, equal for exact rotations:
+
+    ``'acos'`` (default)
+        ``acos(clip((tr(R1 R2^T) - 1) / 2, -1, 1))``: the NOCS evaluator's formula (its results are
+        reproduced with it to the last bit). The clamp keeps round-off on near-identical rotations from
+        giving NaN. Its resolution near 0 is poor (about 0.02° for identical float32 rotations).
+    ``'chord'``
+        ``2 asin(min(||R1 - R2||_F / (2 sqrt 2), 1))`` (for rotations ``||R1 - R2||_F = 2 sqrt 2 sin(theta/2)``):
+        accurate near 0, so identical rotations give exactly 0 (used for the spread of hypotheses).
 
     Args:
         R1, R2: (..., 3, 3) rotation matrices (broadcastable).
+        formula: ``'acos'`` or ``'chord'``.
     Returns:
         (...) angles in radians.
     """
     _check_last(R1, (3, 3), "R1")
     _check_last(R2, (3, 3), "R2")
+    _check_formula(formula)
+    if formula == "chord":
+        return 2.0 * B.asin(B.clip(B.matrix_norm(R1 - R2) / (2.0 * math.sqrt(2.0)), -1.0, 1.0))
     R = R1 @ B.swap_last(R2)
     tr = R[..., 0, 0] + R[..., 1, 1] + R[..., 2, 2]
     return B.acos(B.clip((tr - 1.0) / 2.0, -1.0, 1.0))
 
 
-def axis_angle_between(v1: Array, v2: Array) -> Array:
-    """Angle in radians between vectors ``(..., 3)``, clamped before ``acos``."""
-    c = (v1 * v2).sum(-1) / (B.norm(v1) * B.norm(v2))
+def axis_angle_between(v1: Array, v2: Array, *, formula: AngleFormula = "acos") -> Array:
+    """Angle in radians between vectors ``(..., 3)`` (any lengths), in [0, pi].
+
+    ``'acos'``: ``acos(clip(v1 . v2 / (|v1| |v2|), -1, 1))`` (the NOCS evaluator's formula; NaN for a zero
+    vector); ``'chord'``: ``2 asin(min(|u1 - u2| / 2, 1))`` of the normalised vectors (accurate near 0).
+    """
+    _check_formula(formula)
+    if formula == "chord":
+        u1 = v1 / B.norm(v1, keepdims=True)
+        u2 = v2 / B.norm(v2, keepdims=True)
+        return 2.0 * B.asin(B.clip(B.norm(u1 - u2) / 2.0, -1.0, 1.0))
+    c = B.dot(v1, v2) / (B.norm(v1) * B.norm(v2))
     return B.acos(B.clip(c, -1.0, 1.0))
 
 
-def y_axis_angle(R1: Array, R2: Array) -> Array:
+def y_axis_angle(R1: Array, R2: Array, *, formula: AngleFormula = "acos") -> Array:
     """Rotation error of a y-symmetric object: the angle (radians) between the two rotated y axes.
 
     This is the NOCS protocol's error for bottle, bowl, can, and mugs whose handle is hidden.
+    ``R1, R2``: (..., 3, 3) (broadcastable); ``formula`` as in :func:`axis_angle_between`.
     """
-    return axis_angle_between(R1[..., :, 1], R2[..., :, 1])
+    return axis_angle_between(R1[..., :, 1], R2[..., :, 1], formula=formula)
 
 
 def rotation_about_y(theta: Array | float) -> np.ndarray:
