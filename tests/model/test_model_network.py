@@ -180,6 +180,7 @@ def test_regression_twin():
         {"skip": "none"},
         {"diffusion": False},
         {"rgb_backbone": "resnet18"},  # 512-d ResNet feature projected to global_dim = 128
+        {"rgb_backbone": "efficientnet_lite0"},  # 1280-d, projected to 128
     ],
     ids=lambda o: ",".join(f"{k}={v}" for k, v in o.items()) or "default",
 )

@@ -21,14 +21,15 @@ from monodiff9d.model.pose import POSE_DIM
 
 BlockType = Literal["transformer", "mlp"]
 SkipType = Literal["concat", "residual", "none"]
-RgbBackbone = Literal["resnet18", "tiny_cnn"]
+RgbBackbone = Literal["resnet18", "efficientnet_lite0", "tiny_cnn"]
 
 BLOCK_TYPES: tuple[str, ...] = ("transformer", "mlp")
 SKIP_TYPES: tuple[str, ...] = ("concat", "residual", "none")
-RGB_BACKBONES: tuple[str, ...] = ("resnet18", "tiny_cnn")
+RGB_BACKBONES: tuple[str, ...] = ("resnet18", "efficientnet_lite0", "tiny_cnn")
 
-#: Feature width of each RGB backbone's pooled output (ResNet18 without ``fc``: 512).
-BACKBONE_WIDTH: Mapping[str, int] = MappingProxyType({"resnet18": 512, "tiny_cnn": 128})
+#: Feature width of each RGB backbone's pooled output (ResNet18 without ``fc``: 512; EfficientNet-Lite0
+#: without its classifier: 1280). The backbones are in :mod:`monodiff9d.model.backbones`.
+BACKBONE_WIDTH: Mapping[str, int] = MappingProxyType({"resnet18": 512, "efficientnet_lite0": 1280, "tiny_cnn": 128})
 
 
 @dataclass(frozen=True)
@@ -40,7 +41,9 @@ class ModelConfig:
     """
 
     # --- condition encoder ---------------------------------------------------------------------
-    #: RGB backbone on the masked 192x192 crop; ``resnet18`` is torchvision's, without ``fc``.
+    #: RGB backbone on the masked 192x192 crop; ``resnet18`` is torchvision's, without ``fc``;
+    #: ``efficientnet_lite0`` is timm's ``tf_efficientnet_lite0`` without its classifier, whose
+    #: ImageNet weights ship as a package (:mod:`monodiff9d.model.backbones`).
     rgb_backbone: RgbBackbone = "resnet18"
     #: Width of each global feature (RGB and point cloud) after encoding and fusion.
     global_dim: int = 512

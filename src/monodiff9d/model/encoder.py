@@ -12,9 +12,9 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
-import torchvision
 from torch import nn
 
+from monodiff9d.model.backbones import build_rgb_backbone
 from monodiff9d.model.config import ModelConfig
 from monodiff9d.model.layers import CrossAttentionBlock, TransformerBlock
 
@@ -129,37 +129,6 @@ class PointNet(nn.Module):
             if i < last:
                 x = F.relu(x)
         return x.amax(dim=1)
-
-
-class TinyCNN(nn.Module):
-    """A small image encoder for the ``compact`` preset: five stride-2 3x3 conv-BN-ReLU, global average pool.
-
-    ``(B, 3, S, S)`` -> ``(B, widths[-1])``; about 40 M multiply-adds at S = 192 (ResNet18: ~1.3 G).
-    """
-
-    def __init__(self, widths: tuple[int, ...] = (16, 32, 64, 128, 128)):
-        super().__init__()
-        dims = (3, *widths)
-        self.stages = nn.ModuleList(
-            nn.Sequential(nn.Conv2d(a, b, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(b), nn.ReLU())
-            for a, b in itertools.pairwise(dims)
-        )
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        for stage in self.stages:
-            x = stage(x)
-        return x.mean(dim=(2, 3))
-
-
-def build_rgb_backbone(config: ModelConfig) -> nn.Module:
-    """The RGB backbone named by ``config.rgb_backbone``, randomly initialised (no download)."""
-    if config.rgb_backbone == "resnet18":
-        net = torchvision.models.resnet18(weights=None)
-        net.fc = nn.Identity()  # the 512-d pooled feature is c_rgb before fusion
-        return net
-    if config.rgb_backbone == "tiny_cnn":
-        return TinyCNN()
-    raise ValueError(f"unknown rgb_backbone {config.rgb_backbone!r}")
 
 
 class ConditionEncoder(nn.Module):
