@@ -176,5 +176,17 @@ def test_rgb_backbone_starts_from_resnet18_weights(tiny_synth, tmp_path):
     torch.save({"conv1.weight": torch.zeros(1)}, tmp_path / "bad.pth")
     with pytest.raises(ValueError, match=r"bad\.pth: not torchvision ResNet18 weights"):
         Trainer(tiny_config(tiny_synth, tmp_path / "p", model=model, rgb_backbone_init=str(tmp_path / "bad.pth")))
-    with pytest.raises(ValueError, match="not resnet18"):
+    with pytest.raises(ValueError, match="'tiny_cnn' has no pretrained weights"):
         Trainer(tiny_config(tiny_synth, tmp_path / "q", rgb_backbone_init=str(tmp_path / "resnet18.pth")))
+
+
+def test_rgb_backbone_init_imagenet_loads_the_packaged_lite0(tiny_synth, tmp_path):
+    from monodiff9d.model.backbones import packaged_lite0_weights
+    from monodiff9d.model.checkpoint import safe_torch_load
+
+    model = ModelConfig.preset("compact", **TINY, rgb_backbone="efficientnet_lite0")
+    tr = Trainer(tiny_config(tiny_synth, tmp_path / "o", model=model, rgb_backbone_init="imagenet"))
+    stem = safe_torch_load(packaged_lite0_weights())["_conv_stem.weight"]
+    assert torch.equal(tr.net.encoder.rgb_backbone.net.conv_stem.weight, stem)
+    with pytest.raises(ValueError, match=r"'imagenet' .* efficientnet_lite0 only, not 'tiny_cnn'"):
+        tiny_config(tiny_synth, tmp_path / "p", rgb_backbone_init="imagenet")

@@ -108,8 +108,11 @@ class TrainConfig:
     device: str | None = None  # None: CUDA when available, else CPU
     amp: bool = True  # bfloat16/float16 autocast on CUDA; ignored on the CPU
     tensorboard: bool = True
-    #: torchvision ResNet18 ImageNet weights (e.g. ``resnet18-f37072fd.pth`` from torchvision's cache) to
-    #: start the RGB backbone from, as the official code does; None: random initialisation.
+    #: ImageNet start of the RGB backbone (:func:`monodiff9d.model.backbones.load_pretrained_backbone`);
+    #: None: random initialisation. ``"imagenet"``: the weights that ship with the project's
+    #: dependencies, which exist for ``efficientnet_lite0`` only. Otherwise a file: torchvision's
+    #: ResNet18 weights (e.g. ``resnet18-f37072fd.pth`` from torchvision's cache, as the official
+    #: code starts from) or EfficientNet-Lite0 weights, for the model's backbone.
     rgb_backbone_init: str | None = None
 
     def __post_init__(self) -> None:
@@ -118,6 +121,11 @@ class TrainConfig:
                 raise ValueError(f"{name}: expected a positive integer, got {getattr(self, name)}")
         if self.val_every is not None and self.val_every < 1:
             raise ValueError(f"val_every: expected a positive integer or null, got {self.val_every}")
+        if self.rgb_backbone_init == "imagenet" and self.model.rgb_backbone != "efficientnet_lite0":
+            raise ValueError(
+                f"rgb_backbone_init: 'imagenet' (the packaged weights) exists for rgb_backbone efficientnet_lite0 "
+                f"only, not {self.model.rgb_backbone!r}; give a weights file instead"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)

@@ -40,6 +40,7 @@ from monodiff9d.data.sources import DepthFile, GroundTruthMasks, SensorDepth
 from monodiff9d.diffusion.loss import noise_loss, training_targets
 from monodiff9d.diffusion.schedule import make_train_scheduler
 from monodiff9d.evaluation.metrics import EvaluationResult
+from monodiff9d.model.backbones import load_pretrained_backbone
 from monodiff9d.model.network import MonoDiff9DNet
 from monodiff9d.model.pose import pack_pose
 from monodiff9d.training.checkpoint import (
@@ -160,7 +161,7 @@ class Trainer:
         if resume is not None:
             self._resume(resume)
         elif config.rgb_backbone_init is not None:
-            load_rgb_backbone(self.net, config.rgb_backbone_init)
+            load_pretrained_backbone(self.net, config.model.rgb_backbone, config.rgb_backbone_init)
         self.use_amp = config.amp and self.device.type == "cuda"
         self.amp_dtype = torch.bfloat16 if self.use_amp and torch.cuda.is_bf16_supported() else torch.float16
         self.grad_scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp and self.amp_dtype == torch.float16)
@@ -322,28 +323,6 @@ class Trainer:
                 writer.close()
             cleanup(self.info)
         return logs
-
-
-def load_rgb_backbone(net: MonoDiff9DNet, path: str | Path) -> None:
-    """Initialise the RGB backbone from torchvision ResNet18 weights (``fc.*`` dropped, strict otherwise).
-
-    The official code starts from ``ResNet18_Weights.DEFAULT`` (ImageNet); nothing is downloaded here,
-    so the file is given by path and read with ``weights_only=True``.
-    """
-    from monodiff9d.model.checkpoint import safe_torch_load
-
-    if net.config.rgb_backbone != "resnet18":
-        raise ValueError(f"rgb_backbone_init: the model's backbone is {net.config.rgb_backbone!r}, not resnet18")
-    sd = safe_torch_load(path)
-    if isinstance(sd, dict) and "state_dict" in sd and isinstance(sd["state_dict"], dict):
-        sd = sd["state_dict"]
-    if not isinstance(sd, dict):
-        raise ValueError(f"{path}: expected a ResNet18 state_dict")
-    sd = {k: v for k, v in sd.items() if not k.startswith("fc.")}
-    try:
-        net.encoder.rgb_backbone.load_state_dict(sd, strict=True)
-    except RuntimeError as e:
-        raise ValueError(f"{path}: not torchvision ResNet18 weights ({e})") from e
 
 
 class _CsvLog:
