@@ -84,6 +84,7 @@ def test_the_papers_objective_learns_the_training_objects(tiny_synth, tmp_path):
     logs = trainer.fit()
     after = object_errors(trainer, tiny_synth)
     msg = f"untrained {before}, trained {after}"
+    print(msg)
     assert before["cm"] > 50 and before["size_cm"] > 30, msg  # the chance level the bar is set against
     assert np.mean([s.loss for s in logs[-20:]]) < np.mean([s.loss for s in logs[:20]]) / 2, msg
     assert after["cm"] < min(15.0, before["cm"] / 5), msg

@@ -68,6 +68,16 @@ def expand(cond: Condition, k: int) -> Condition:
     return cond.expand(k)
 
 
+def _max_pool_points(x: torch.Tensor) -> torch.Tensor:
+    """``(B, N, C) -> (B, C)``, the max over the points, as the official ``torch.max(x, 2)[0]``.
+
+    ``max`` (not ``amax``): the same forward, and its backward sends each channel's gradient to one
+    arg-max point by an index scatter, where ``amax`` splits it over ties with a full-size compare,
+    multiply and sum; on a CPU that was a fifth of a compact training step.
+    """
+    return x.max(dim=1).values
+
+
 class TNet(nn.Module):
     """PointNet's spatial transformer: ``x (B, N, k)`` -> ``(B, k, k)``, identity plus a learned offset.
 
@@ -86,7 +96,7 @@ class TNet(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         for conv in self.convs:
             x = F.relu(conv(x))
-        x = x.amax(dim=1)
+        x = _max_pool_points(x)
         for fc in self.fcs[:-1]:
             x = F.relu(fc(x))
         x = self.fcs[-1](x)
@@ -128,7 +138,7 @@ class PointNet(nn.Module):
             x = layer(x)
             if i < last:
                 x = F.relu(x)
-        return x.amax(dim=1)
+        return _max_pool_points(x)
 
 
 class ConditionEncoder(nn.Module):
