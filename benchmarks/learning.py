@@ -135,6 +135,31 @@ class CurveTrainer(Trainer):
         return out
 
 
+def centroid_reference(root: Path) -> dict:
+    """No network: translation = the point centroid, size = the category's mean training size,
+    rotation = identity. What the val metrics give for a model that learnt nothing from its input."""
+    from monodiff9d.evaluation.metrics import evaluate
+    from monodiff9d.training.validate import frame_results
+
+    sizes: dict[int, list] = {}
+    for ref in nocs_frames(root, "synthetic", "train"):
+        gt = ref.read_ground_truth()
+        for c, sz in zip(gt.class_ids, gt.sizes, strict=True):
+            sizes.setdefault(int(c), []).append(sz)
+    mean = {c: np.mean(v, axis=0) for c, v in sizes.items()}
+    overall = np.mean([x for v in sizes.values() for x in v], axis=0)  # for a class absent from train
+    results = []
+    for fb in eval_loader(root, "val", None):
+        ob = fb.objects
+        t = ob.points.double().mean(dim=1).numpy()
+        s = np.stack([mean.get(int(c), overall) for c in ob.category]) if len(ob) else np.zeros((0, 3))
+        R = np.repeat(np.eye(3)[None], len(ob), axis=0)
+        results.extend(frame_results(fb, R, t, s))
+    result = evaluate(results, iou_variant="aabb")
+    head = result.headline()["mean"]
+    return {**{m: head[m] for m in METRICS}, **own_errors(result)}
+
+
 def run_config(name: str, args, root: Path) -> dict:
     model_over, diff, desc = CONFIGS[name]
     diff = dict(diff)
@@ -216,6 +241,13 @@ def write_docs(results: list[dict], args, sizes: dict) -> str:
             + f" | {100 * t['10deg10cm']:.1f} / {100 * t['IoU50']:.1f}"
             + f" | {r['final_loss']:.3f} | {r['objects_per_s']:.0f} |"
         )
+    ref = sizes.get("reference")
+    if ref is not None:
+        rows.append(
+            "| reference | no network: point centroid, mean training size, identity rotation | – | "
+            + " | ".join(f"{100 * ref[m]:.1f}" for m in METRICS)
+            + f" | {ref['median_deg']:.1f}° / {ref['median_cm']:.1f} cm | – | – | – |"
+        )
     head = " | ".join(LABELS[m] for m in METRICS)
     cmd = " ".join(["benchmarks/learning.py", *sys.argv[1:]])
     body = f"""## Learning curves (`benchmarks/learning.py`)
@@ -296,6 +328,7 @@ def main() -> int:
         results.append(r)
     if args.no_write:
         return 0
+    sizes["reference"] = centroid_reference(root)
     atomic_write_text(DOCS / "learning.json", json.dumps({"sizes": sizes, "results": results}, indent=1))
     plot(results, DOCS / "learning_curves.png")
     body = write_docs(results, args, sizes)
