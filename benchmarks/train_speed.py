@@ -6,9 +6,10 @@ Run: ``.venv/bin/python benchmarks/train_speed.py --baseline-src /path/to/old/ch
 This machine's speed varies about 2x from day to day, so speed is only compared within one run: each
 configuration runs in its own process (``PYTHONPATH`` = the source tree measured), and the runs of the
 code under test and of the baseline tree (e.g. a ``git worktree`` of an older commit) alternate,
-``--repeats`` times each; the table gives the median. A run trains ``--steps`` steps of
-``configs/compact.yaml``'s recipe (compact network, paper diffusion, batch 32, official
-augmentations, 2 DataLoader workers) on generated scenes and times the steps after ``--warmup``
+``--repeats`` times each; the table gives the median. A run trains ``--steps`` steps of one fixed
+recipe, the one ``configs/compact.yaml`` had before the x0 change (compact network, paper
+diffusion, batch 32, official augmentations, 2 DataLoader workers), so both trees run the same thing,
+on generated scenes and times the steps after ``--warmup``
 through the trainer's progress hook: data loading, forward, backward and optimiser, all included.
 """
 
@@ -95,7 +96,8 @@ def main() -> int:
 
     # name -> (overrides of this tree's config, run on the baseline too?)
     variants = {
-        "as shipped (compact.yaml)": ({}, True),
+        "compact, paper diffusion, 2 workers": ({}, True),
+        "1 worker (today's compact.yaml)": ({"data.num_workers": 1}, False),
         "without the frame cache": ({"data.frame_cache_mb": 0}, False),
         "Adam per-tensor loop": ({"optim.fused": False}, False),
         "+ bfloat16 autocast (cpu_amp)": ({"cpu_amp": True}, False),
@@ -132,7 +134,7 @@ def main() -> int:
                 print(f"paper / {label}: {paper[label]:.2f} s/step", flush=True)
 
     med = {k: statistics.median(v) for k, v in res.items()}
-    base = med.get(("as shipped (compact.yaml)", args.baseline_label))
+    base = med.get(("compact, paper diffusion, 2 workers", args.baseline_label))
     rows = []
     for (name, label), s in med.items():
         ratio = f"{base / s:.2f}x" if base else "–"
@@ -145,8 +147,9 @@ def main() -> int:
 Machine: {machine()}; load average {load} at the end. Command:
 `.venv/bin/python benchmarks/train_speed.py {" ".join(sys.argv[1:])}`.
 
-`Trainer.fit()` with `configs/compact.yaml`'s recipe (compact network, paper diffusion, batch 32, official
-augmentations, 2 DataLoader workers) on 200 generated frames (20 scenes); {args.steps} steps per run, the
+`Trainer.fit()` with one fixed recipe, `configs/compact.yaml`'s before this change (compact network, paper
+diffusion, batch 32, official augmentations, 2 DataLoader workers), on 200 generated frames (20 scenes);
+{args.steps} steps per run, the
 first {args.warmup} not timed; median of {args.repeats} runs, each in its own process, the trees
 alternating. `{args.baseline_label}`: the code before this change (`--baseline-src`).
 

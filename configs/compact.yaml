@@ -1,9 +1,13 @@
-# A compact model that trains on a CPU in minutes, on the project's own synthetic scenes:
-#   monodiff9d synth --out data/synth --scenes 20 --split train
-#   monodiff9d synth --out data/synth --scenes 2 --split val --seed 1
+# The embedded default: the compact network (10.8M parameters) on the project's own synthetic scenes,
+# the recipe measured by benchmarks/learning.py (docs/benchmarks.md, "Learning curves"): 600 steps of
+# batch 32, one LR triangle 1e-5 -> 1e-3 -> 1e-5, x0 prediction. About 0.7-0.8 s per step on a 2-core
+# CPU (8 minutes); held-out val there: 3D50 75 %, 10°10cm 42 %, median 5.3° / 0.7 cm (the regression
+# twin: 62 %, 30 %, 7.3°; the paper's epsilon objective: 0 %, 4 %, 43°).
+#   monodiff9d synth --out data/synth --scenes 40 --frames 5 --split train --seed 100 --workers 2
+#   monodiff9d synth --out data/synth --scenes 8 --frames 5 --split val --seed 101 --workers 2
 #   monodiff9d train --config configs/compact.yaml
 model: {preset: compact}
-diffusion: {preset: paper}
+diffusion: {preset: x0}             # the paper's schedule and DDIM [500, 0]; the network predicts x0
 data:
   synthetic_root: data/synth
   synthetic_dataset: synthetic
@@ -11,19 +15,19 @@ data:
   batch_sizes: [32]
   depth: sensor
   augment: official
-  num_workers: 2
+  num_workers: 1                    # cached frames: ~7 ms a sample, a fifth of a step (measured)
   val_root: data/synth
   val_dataset: synthetic
   val_split: val
-  val_frames: 20
+  val_frames: 40
 optim:
   lr_min: 1.0e-5
   lr_max: 1.0e-3
-  step_size: 500
+  step_size: 300
   grad_clip_norm: 1.0
 out_dir: runs/compact
-max_steps: 2000
+max_steps: 600
 log_every: 20
-val_every: 500
-ckpt_every: 500
+val_every: 150
+ckpt_every: 150
 seed: 0

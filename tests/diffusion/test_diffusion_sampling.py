@@ -335,3 +335,29 @@ def test_with_the_real_network_compact():
     torch.testing.assert_close(out.centroid, points.mean(dim=1))
     assert out.hypotheses.shape == (B, K, 15) and torch.isfinite(out.hypotheses).all()
     assert_so3(out.rotation)
+
+
+def test_unit_scale_is_divided_out_for_training_and_multiplied_back_after_sampling():
+    from monodiff9d.diffusion.loss import training_targets
+    from monodiff9d.diffusion.schedule import make_train_scheduler
+
+    cfg = preset("x0", size_scale=0.1, translation_scale=0.05, clip_sample_range=10.0, project_rotation=False)
+    assert preset("x0").prediction_type == "sample" and preset("x0").project_rotation
+    g = torch.Generator().manual_seed(0)
+    B = 5
+    size = torch.rand(B, 3, generator=g, dtype=torch.float64) * 0.3 + 0.05
+    t_rel = (torch.rand(B, 3, generator=g, dtype=torch.float64) - 0.5) * 0.1
+    R = torch.from_numpy(random_rotations(B, np.random.default_rng(0)))
+    centroid = torch.rand(B, 3, generator=g, dtype=torch.float64) + torch.tensor([0.0, 0.0, 0.5], dtype=torch.float64)
+    scale = cfg.pose_scale(dtype=torch.float64)
+    x0_units = pack_pose(size, t_rel, R) / scale
+    # Training: x0 in the diffused units is what is noised, and (x0 prediction) what the target is.
+    tg = training_targets(make_train_scheduler(cfg), size, t_rel + centroid, R, centroid, g, scale=scale)
+    torch.testing.assert_close(tg.target, x0_units)
+    # Sampling with an oracle x0 network gives the metric pose back.
+    out = sample_poses(lambda x, t, c: x0_units, None, None, cfg, g, centroid=centroid)
+    torch.testing.assert_close(out.size, size)
+    torch.testing.assert_close(out.translation, t_rel + centroid)
+    torch.testing.assert_close(out.rotation, R)
+    # The official unit scale changes nothing (parity).
+    assert torch.equal(preset("paper").pose_scale(), torch.ones(15))

@@ -11,6 +11,11 @@ its config (plus the seed of the ``torch.Generator`` passed in). The presets:
 * ``paper_cosine``: as ``paper`` but with what the paper's text states instead of what its code does:
   the cosine schedule (Nichol & Dhariwal 2021, diffusers' ``squaredcos_cap_v2``) and the squared
   epsilon loss ``||eps - eps_theta||^2`` (DDPM, Ho et al. 2020, Eq. 14). Needs its own training.
+* ``x0``: the embedded default of ``configs/compact.yaml``, chosen from the learning curves of
+  ``benchmarks/learning.py``: the ``paper`` schedule and sampler (linear betas, DDIM [500, 0], x0
+  clipping), but the network predicts x0 itself (``prediction_type='sample'``) and the rotation is
+  projected onto SO(3). Not the paper's objective: the paper's needs far more training than a CPU
+  gives (an epsilon error at t = 500 reaches x0 amplified 3.4 times).
 * ``improved``: keeps the training schedule of ``paper`` (so it runs with the official-schedule
   weights) and fixes the sampling: *trailing* spacing (the first step is t=999, the noise level the
   initial N(0, I) sample actually has), the rotation projected onto SO(3), and 8 hypotheses per
@@ -185,6 +190,10 @@ PRESETS: Mapping[str, DiffusionConfig] = MappingProxyType(
             aggregate_translation="median",
             aggregate_size="median",
         ),
+        # The embedded default (configs/compact.yaml): what learnt best on the CPU budget of
+        # benchmarks/learning.py (docs/benchmarks.md): the paper's schedule and sampler, but the
+        # network predicts x0 itself; the rotation is projected onto SO(3).
+        "x0": _PAPER.replace(prediction_type="sample", project_rotation=True),
     }
 )
 

@@ -9,7 +9,8 @@ and the schedule::
     optim: {lr_min: 1.0e-6, lr_max: 1.0e-4, step_size: 20000}
     max_steps: 300000
 
-``configs/paper.yaml`` is the paper's recipe; ``configs/compact.yaml`` trains on the CPU in minutes.
+``configs/paper.yaml`` is the paper's recipe; ``configs/compact.yaml`` trains the compact model on a CPU
+(600 steps, about 8 minutes on 2 cores).
 """
 
 from __future__ import annotations
