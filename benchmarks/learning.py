@@ -54,6 +54,11 @@ CONFIGS: dict[str, tuple[dict, dict, str]] = {
     "cosine": ({}, {"preset": "paper", "beta_schedule": "squaredcos_cap_v2"}, "epsilon, cosine schedule"),
     "x0": ({}, {"preset": "paper", "prediction_type": "sample"}, "x0 prediction"),
     "v": ({}, {"preset": "paper", "prediction_type": "v_prediction"}, "v prediction"),
+    "x0-lite0": (
+        {"rgb_backbone": "efficientnet_lite0", "_init": "imagenet"},
+        {"preset": "paper", "prediction_type": "sample"},
+        "x0 prediction, RGB backbone EfficientNet-Lite0 from ImageNet (instead of tiny_cnn from scratch)",
+    ),
     "unit": (
         {},
         {"preset": "paper", "size_scale": 0.1, "translation_scale": 0.05, "clip_sample_range": 10.0},
@@ -162,7 +167,8 @@ def centroid_reference(root: Path) -> dict:
 
 def run_config(name: str, args, root: Path) -> dict:
     model_over, diff, desc = CONFIGS[name]
-    diff = dict(diff)
+    diff, model_over = dict(diff), dict(model_over)
+    init = model_over.pop("_init", args.rgb_backbone_init)
     model = ModelConfig.preset("compact", **{**model_over, **args.model})
     cfg = TrainConfig(
         model=model,
@@ -183,7 +189,7 @@ def run_config(name: str, args, root: Path) -> dict:
         seed=args.seed,
         cpu_amp=args.cpu_amp,
         tensorboard=False,
-        rgb_backbone_init=args.rgb_backbone_init,
+        rgb_backbone_init=init,
     )
     tr = CurveTrainer(cfg, eval_loader(root, "train", args.eval_frames), eval_loader(root, "val", None))
     tr.evaluate()  # step 0: the untrained model
