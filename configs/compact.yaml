@@ -15,7 +15,7 @@ data:
   batch_sizes: [32]
   depth: sensor
   augment: official
-  num_workers: 1                    # cached frames: ~7 ms a sample, a fifth of a step (measured)
+  num_workers: 1                    # cached frames: 6.6 ms a sample, 0.21 CPU-s a batch (measured)
   val_root: data/synth
   val_dataset: synthetic
   val_split: val
