@@ -54,6 +54,7 @@ CONFIGS: dict[str, tuple[dict, dict, str]] = {
     "cosine": ({}, {"preset": "paper", "beta_schedule": "squaredcos_cap_v2"}, "epsilon, cosine schedule"),
     "x0": ({}, {"preset": "paper", "prediction_type": "sample"}, "x0 prediction"),
     "v": ({}, {"preset": "paper", "prediction_type": "v_prediction"}, "v prediction"),
+    "x0-preset": ({}, {"preset": "x0"}, "the x0 preset as shipped (x0 prediction, rotation projected onto SO(3))"),
     "x0-lite0": (
         {"rgb_backbone": "efficientnet_lite0", "_init": "imagenet"},
         {"preset": "paper", "prediction_type": "sample"},
