@@ -215,3 +215,15 @@ def test_lower_case_dataset_folders(real275_dir, tmp_path):
     (tmp_path / "real/test_list.txt").write_text("test/scene_4/0004\n")
     (ref,) = nocs_frames(tmp_path, "Real", "test")
     assert ref.key == "real/test/scene_4/0004" and ref.read_ground_truth().class_ids.tolist() == [6, 1, 1, 3, 4, 4, 5]
+
+
+def test_split_model_extents_missing_file(synth_root, tmp_path):
+    from monodiff9d.data.nocs import split_model_extents
+
+    assert split_model_extents(synth_root, "synthetic", "val", missing_ok=True) is not None
+    assert split_model_extents(tmp_path, "Real", "train", missing_ok=True) is None  # no obj_models here
+    assert split_model_extents(tmp_path, "Real", "nope", missing_ok=True) is None  # no file defined
+    with pytest.raises(FileNotFoundError):
+        split_model_extents(tmp_path, "Real", "train")
+    with pytest.raises(ValueError, match="no model-points file is defined"):
+        split_model_extents(tmp_path, "Real", "nope")

@@ -215,14 +215,24 @@ def model_extents(models: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     return {k: 2.0 * np.abs(v).max(axis=0) for k, v in models.items()}
 
 
-def split_model_extents(root: str | os.PathLike[str] | None, dataset: str, split: str) -> dict[str, np.ndarray]:
-    """Model extents of a split from its ``obj_models`` pickle (for labels without sizes)."""
+def split_model_extents(
+    root: str | os.PathLike[str] | None, dataset: str, split: str, *, missing_ok: bool = False
+) -> dict[str, np.ndarray] | None:
+    """Model extents of a split from its ``obj_models`` pickle (for labels without sizes).
+
+    ``missing_ok``: return None when the split has no model-points file (defined or on disk), for
+    callers whose labels may carry their own sizes.
+    """
     folder = "CAMERA" if dataset == "synthetic" else dataset
-    try:
-        rel = MODEL_FILES[(folder, split)]
-    except KeyError:
-        raise ValueError(f"no model-points file is defined for {dataset}/{split}") from None
-    return model_extents(read_model_points(resolve_root(root) / rel))
+    rel = MODEL_FILES.get((folder, split))
+    if rel is None:
+        if missing_ok:
+            return None
+        raise ValueError(f"no model-points file is defined for {dataset}/{split}")
+    path = resolve_root(root) / rel
+    if missing_ok and not path.is_file():
+        return None
+    return model_extents(read_model_points(path))
 
 
 def list_path(root: Path, dataset: str, split: str) -> Path:

@@ -37,7 +37,7 @@ from monodiff9d.data.loaders import (
     make_test_loader,
     worker_init_fn,
 )
-from monodiff9d.data.nocs import MODEL_FILES, nocs_frames, split_model_extents
+from monodiff9d.data.nocs import nocs_frames, split_model_extents
 from monodiff9d.data.sources import DepthFile, GroundTruthMasks, MrcnnMasks, SegmentationMasks, SensorDepth
 from monodiff9d.diffusion.loss import noise_loss, training_targets
 from monodiff9d.diffusion.schedule import make_train_scheduler
@@ -90,16 +90,6 @@ def _depth_source(spec: str):
     return SensorDepth() if spec == "sensor" else DepthFile(spec)
 
 
-def _model_extents(root: str, dataset: str, split: str) -> dict[str, np.ndarray] | None:
-    """The split's model extents from ``obj_models`` (labels without sizes need them); None when
-    the split has no model-points file (labels must then carry their sizes)."""
-    folder = "CAMERA" if dataset == "synthetic" else dataset
-    rel = MODEL_FILES.get((folder, split))
-    if rel is None or not (Path(root) / rel).is_file():
-        return None
-    return split_model_extents(root, dataset, split)
-
-
 def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDataset], list[int]]:
     """The training sources present (synthetic, real) and their per-batch object counts.
 
@@ -119,7 +109,7 @@ def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDa
         if root is None or dataset is None:
             continue
         frames = nocs_frames(root, dataset, split)
-        extents = _model_extents(root, dataset, split)
+        extents = split_model_extents(root, dataset, split, missing_ok=True)
         sources.append(
             TrainingDataset(
                 frames,
@@ -169,7 +159,7 @@ def build_validation_loader(cfg: DataConfig, num_workers: int = 0):
         return None
     frames = nocs_frames(cfg.val_root, cfg.val_dataset, cfg.val_split)
     frames = [frames[i] for i in spread_subset(len(frames), cfg.val_frames, cfg.val_seed)]
-    extents = _model_extents(cfg.val_root, cfg.val_dataset, cfg.val_split)
+    extents = split_model_extents(cfg.val_root, cfg.val_dataset, cfg.val_split, missing_ok=True)
     masks = validation_mask_source(cfg, extents)
     ds = TestDataset(frames, masks, _depth_source(cfg.depth), seed=cfg.val_seed, model_extents=extents)
     return make_test_loader(ds, frames_per_batch=4, num_workers=num_workers)
