@@ -140,6 +140,9 @@ def test_depth_suffix_with_or_without_underscore(official_root):
     np.testing.assert_array_equal(a, b)
     with pytest.raises(ValueError, match=r"data\.depth"):
         DataConfig(depth="dinov2_depth.png")
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match=r"data\.frame_cache_mb"):
+            DataConfig(frame_cache_mb=bad)
 
 
 def test_null_roots_fall_back_to_the_environment(tmp_path):

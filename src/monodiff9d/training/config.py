@@ -118,8 +118,8 @@ class DataConfig:
             )
         if self.num_workers < 0:
             raise ValueError(f"data.num_workers: expected >= 0, got {self.num_workers}")
-        if self.frame_cache_mb < 0:
-            raise ValueError(f"data.frame_cache_mb: expected >= 0, got {self.frame_cache_mb}")
+        if not isinstance(self.frame_cache_mb, int) or isinstance(self.frame_cache_mb, bool) or self.frame_cache_mb < 0:
+            raise ValueError(f"data.frame_cache_mb: expected a whole number of MiB >= 0, got {self.frame_cache_mb!r}")
         if self.depth != "sensor" and not str(self.depth).endswith(".npy"):
             raise ValueError(
                 f"data.depth: expected 'sensor' or the name of precomputed .npy depth files such as "
