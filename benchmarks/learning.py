@@ -46,7 +46,13 @@ DOCS = Path(__file__).resolve().parents[1] / "docs"
 METRICS = ("IoU50", "IoU75", "5deg5cm", "10deg5cm", "10deg10cm", "10deg", "10cm")
 LABELS = dict(zip(METRICS, ("3D50", "3D75", "5°5cm", "10°5cm", "10°10cm", "10°", "10cm"), strict=True))
 
-#: name -> (model overrides, diffusion preset and overrides, description)
+#: The compact preset before the CPU-speed change (a 3x3 stride-2 stem at 192x192, five stages, PointNet's
+#: feature transform): what ``x0-v1net`` trains, to show that the cheaper network learns as well.
+V1_COMPACT = {"tiny_cnn_widths": (16, 32, 64, 128, 128), "tiny_cnn_stem_stride": 2, "feature_transform": True}
+
+#: name -> (model overrides, diffusion preset and overrides, description). Model keys starting with
+#: ``_`` are run settings: ``_init`` (RGB backbone init), ``_amp`` (bfloat16 autocast), ``_steps`` and
+#: ``_lr_step`` (override --steps / --lr-step), ``_data`` ((scenes, frames per scene) of its own train split).
 CONFIGS: dict[str, tuple[dict, dict, str]] = {
     "paper": ({}, {"preset": "paper"}, "the paper's objective: epsilon, linear betas, leading [500, 0], x0 clip"),
     "regression": ({"diffusion": False}, {"preset": "paper"}, "the regression twin (diffusion=False), same loss"),
@@ -55,6 +61,18 @@ CONFIGS: dict[str, tuple[dict, dict, str]] = {
     "x0": ({}, {"preset": "paper", "prediction_type": "sample"}, "x0 prediction"),
     "v": ({}, {"preset": "paper", "prediction_type": "v_prediction"}, "v prediction"),
     "x0-preset": ({}, {"preset": "x0"}, "the x0 preset as shipped (x0 prediction, rotation projected onto SO(3))"),
+    "x0-v1net": (V1_COMPACT, {"preset": "x0"}, "x0 preset, the compact network before the speed change"),
+    "x0-bf16": ({"_amp": True}, {"preset": "x0"}, "x0 preset, bfloat16 autocast (cpu_amp)"),
+    "x0-long": (
+        {"_steps": 3000, "_lr_step": 1500},
+        {"preset": "x0"},
+        "x0 preset, 3000 steps (one LR triangle of 1500 up, 1500 down)",
+    ),
+    "x0-long-wide-data": (
+        {"_steps": 3000, "_lr_step": 1500, "_data": (200, 1)},
+        {"preset": "x0"},
+        "x0 preset, 3000 steps, a train split of 200 scenes x 1 frame (more object instances)",
+    ),
     "x0-lite0": (
         {"rgb_backbone": "efficientnet_lite0", "_init": "imagenet"},
         {"preset": "paper", "prediction_type": "sample"},
@@ -133,7 +151,8 @@ class CurveTrainer(Trainer):
             gen = torch.Generator(device=self.device).manual_seed(self.cfg.seed)
             result, _ = validate(self.net, self.cfg.diffusion, loader, gen, self.device)
             head = result.headline()["mean"]
-            row[name] = {**{m: head[m] for m in METRICS}, **own_errors(result)}
+            per_class = {c: v["10deg10cm"] for c, v in result.headline().items() if c != "mean"}
+            row[name] = {**{m: head[m] for m in METRICS}, **own_errors(result), "class_10deg10cm": per_class}
             out = out or result
         self.curve.append(row)
         print(json.dumps(row), flush=True)
@@ -166,40 +185,66 @@ def centroid_reference(root: Path) -> dict:
     return {**{m: head[m] for m in METRICS}, **own_errors(result)}
 
 
-def run_config(name: str, args, root: Path) -> dict:
-    model_over, diff, desc = CONFIGS[name]
+def build_config(name: str, args) -> tuple[TrainConfig, dict]:
+    """The TrainConfig of configuration ``name`` and its run settings (the ``_`` keys)."""
+    model_over, diff, _ = CONFIGS[name]
     diff, model_over = dict(diff), dict(model_over)
-    init = model_over.pop("_init", args.rgb_backbone_init)
+    run = {k: model_over.pop(k) for k in list(model_over) if k.startswith("_")}
+    run.setdefault("_init", args.rgb_backbone_init)
+    run.setdefault("_data", (args.train_scenes, args.frames))
+    steps = run.get("_steps", args.steps)
     model = ModelConfig.preset("compact", **{**model_over, **args.model})
     cfg = TrainConfig(
         model=model,
         diffusion=diffusion_preset(diff.pop("preset"), **diff),
         data=DataConfig(
-            synthetic_root=str(root),
+            synthetic_root=str(train_root(args, run["_data"])),
             real_dataset=None,
             val_dataset=None,
             batch_sizes=(args.batch,),
             num_workers=args.workers,
         ),
-        optim=OptimConfig(lr_min=args.lr_min, lr_max=args.lr_max, step_size=args.lr_step, grad_clip_norm=1.0),
+        optim=OptimConfig(
+            lr_min=args.lr_min, lr_max=args.lr_max, step_size=run.get("_lr_step", args.lr_step), grad_clip_norm=1.0
+        ),
         out_dir=str(args.work / name),
-        max_steps=args.steps,
+        max_steps=steps,
         log_every=50,
-        val_every=args.eval_every,
-        ckpt_every=args.steps,
+        val_every=max(args.eval_every, steps // 6),
+        ckpt_every=steps,
         seed=args.seed,
-        cpu_amp=args.cpu_amp,
+        cpu_amp=run.get("_amp", args.cpu_amp),
         tensorboard=False,
-        rgb_backbone_init=init,
+        rgb_backbone_init=run["_init"],
     )
-    tr = CurveTrainer(cfg, eval_loader(root, "train", args.eval_frames), eval_loader(root, "val", None))
+    return cfg, run
+
+
+def train_root(args, data: tuple[int, int]) -> Path:
+    """The train split's root: the shared one, or a configuration's own (``_data``)."""
+    if tuple(data) == (args.train_scenes, args.frames):
+        return args.work / "data"
+    return args.work / f"data-{data[0]}x{data[1]}"
+
+
+def config_key(cfg: TrainConfig) -> dict:
+    """The configuration as JSON gives it back (tuples become lists): what a cached result must match."""
+    return json.loads(json.dumps(cfg.to_dict()))
+
+
+def run_config(name: str, args, val_root: Path) -> dict:
+    cfg, run = build_config(name, args)
+    root = Path(cfg.data.synthetic_root)
+    generate(root, "train", *run["_data"], args.data_seed)
+    tr = CurveTrainer(cfg, eval_loader(root, "train", args.eval_frames), eval_loader(val_root, "val", None))
     tr.evaluate()  # step 0: the untrained model
     tr.t0 = time.perf_counter()
     logs = tr.fit()
     return {
         "name": name,
-        "description": desc,
-        "config": cfg.to_dict(),
+        "description": CONFIGS[name][2],
+        "config": config_key(cfg),
+        "train_split": {"scenes": run["_data"][0], "frames": run["_data"][1], "seed": args.data_seed},
         "parameters": sum(p.numel() for p in tr.net.parameters()),
         "curve": tr.curve,
         "final_loss": float(np.mean([s.loss for s in logs[-20:]])),
@@ -327,8 +372,11 @@ def main() -> int:
     for name in names:
         path = args.work / f"{name}.json"
         if path.is_file():
-            results.append(json.loads(path.read_text()))
-            continue
+            cached = json.loads(path.read_text())
+            if cached.get("config") == config_key(build_config(name, args)[0]):
+                results.append(cached)
+                continue
+            print(f"== {name}: {path} was made with another configuration; training again", flush=True)
         print(f"== {name}", flush=True)
         r = run_config(name, args, root)
         atomic_write_text(path, json.dumps(r, indent=1))

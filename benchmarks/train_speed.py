@@ -6,10 +6,10 @@ Run: ``.venv/bin/python benchmarks/train_speed.py --baseline-src /path/to/old/ch
 This machine's speed varies about 2x from day to day, so speed is only compared within one run: each
 configuration runs in its own process (``PYTHONPATH`` = the source tree measured), and the runs of the
 code under test and of the baseline tree (e.g. a ``git worktree`` of an older commit) alternate,
-``--repeats`` times each; the table gives the median. A run trains ``--steps`` steps of one fixed
-recipe, the one ``configs/compact.yaml`` had before the x0 change (compact network, paper
-diffusion, batch 32, official augmentations, 2 DataLoader workers), so both trees run the same thing,
-on generated scenes and times the steps after ``--warmup``
+``--repeats`` times each; the table gives the median. The first configuration is the recipe
+``configs/compact.yaml`` had before this work (the "v1" compact network, paper diffusion, batch 32,
+official augmentations, 2 DataLoader workers), which both trees run; the others change one thing at
+a time on this tree. A run trains ``--steps`` steps on generated scenes and times the steps after ``--warmup``
 through the trainer's progress hook: data loading, forward, backward and optimiser, all included.
 """
 
@@ -26,8 +26,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _docs import machine, update_section
+from learning import V1_COMPACT
 
 SRC = Path(__file__).resolve().parents[1] / "src"
+SAME = "same recipe: v1 compact network, paper diffusion, 2 workers"
 
 RUN = r"""
 import json, sys, time
@@ -94,13 +96,16 @@ def main() -> int:
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
 
+    # The compact network before the speed change (the baseline's compact preset): the same recipe.
+    v1 = {f"model.{k}": list(v) if isinstance(v, tuple) else v for k, v in V1_COMPACT.items()}
     # name -> (overrides of this tree's config, run on the baseline too?)
     variants = {
-        "compact, paper diffusion, 2 workers": ({}, True),
-        "1 worker (today's compact.yaml)": ({"data.num_workers": 1}, False),
-        "without the frame cache": ({"data.frame_cache_mb": 0}, False),
-        "Adam per-tensor loop": ({"optim.fused": False}, False),
-        "+ bfloat16 autocast (cpu_amp)": ({"cpu_amp": True}, False),
+        SAME: (v1, True),
+        "same, without the frame cache": ({**v1, "data.frame_cache_mb": 0}, False),
+        "same, Adam per-tensor loop": ({**v1, "optim.fused": False}, False),
+        "compact network now (4x4 patch stem, no feature T-Net)": ({}, False),
+        "+ 1 worker": ({"data.num_workers": 1}, False),
+        "+ bfloat16 autocast (cpu_amp): configs/compact.yaml": ({"data.num_workers": 1, "cpu_amp": True}, False),
     }
     res: dict[tuple[str, str], list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -134,7 +139,7 @@ def main() -> int:
                 print(f"paper / {label}: {paper[label]:.2f} s/step", flush=True)
 
     med = {k: statistics.median(v) for k, v in res.items()}
-    base = med.get(("compact, paper diffusion, 2 workers", args.baseline_label))
+    base = med.get((SAME, args.baseline_label))
     rows = []
     for (name, label), s in med.items():
         ratio = f"{base / s:.2f}x" if base else "–"
@@ -147,8 +152,10 @@ def main() -> int:
 Machine: {machine()}; load average {load} at the end. Command:
 `.venv/bin/python benchmarks/train_speed.py {" ".join(sys.argv[1:])}`.
 
-`Trainer.fit()` with one fixed recipe, `configs/compact.yaml`'s before this change (compact network, paper
-diffusion, batch 32, official augmentations, 2 DataLoader workers), on 200 generated frames (20 scenes);
+`Trainer.fit()` on 200 generated frames (20 scenes), batch 32, official augmentations, paper diffusion. The
+first row is the recipe `configs/compact.yaml` had before this work (the compact network of then,
+"v1": a 3x3 stride-2 CNN stem at 192x192 and PointNet's feature transform; 2 DataLoader workers), run by
+both trees; the rows below change one thing at a time, down to `configs/compact.yaml` as it now runs.
 {args.steps} steps per run, the
 first {args.warmup} not timed; median of {args.repeats} runs, each in its own process, the trees
 alternating. `{args.baseline_label}`: the code before this change (`--baseline-src`).

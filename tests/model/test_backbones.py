@@ -57,11 +57,47 @@ def top5(classifier: EfficientNetLite0, rgb: np.ndarray) -> list[int]:
 
 @pytest.mark.parametrize("name", RGB_BACKBONES)
 def test_backbone_output_is_pooled_feature(name):
-    net = build_rgb_backbone(ModelConfig.preset("compact", rgb_backbone=name)).eval()
+    cfg = ModelConfig.preset("compact", rgb_backbone=name)
+    net = build_rgb_backbone(cfg).eval()
     with torch.no_grad():
         out = net(torch.randn(2, 3, 192, 192))
-    assert out.shape == (2, BACKBONE_WIDTH[name])
-    assert BACKBONE_WIDTH["efficientnet_lite0"] == 1280
+    assert out.shape == (2, cfg.backbone_width)
+    assert BACKBONE_WIDTH["efficientnet_lite0"] == 1280 and BACKBONE_WIDTH["resnet18"] == 512
+
+
+def test_tiny_cnn_stem_and_widths_come_from_the_config():
+    """The compact preset's TinyCNN: a 4x4 patch stem (192 -> 48), three stride-2 stages (-> 6), 128 out."""
+    cfg = ModelConfig.preset("compact")
+    net = build_rgb_backbone(cfg).eval()
+    assert cfg.backbone_width == cfg.tiny_cnn_widths[-1] == 128
+    assert sum(p.numel() for p in net.parameters()) == 241_856
+    stem = net.stages[0][0]
+    assert stem.kernel_size == (4, 4) and stem.stride == (4, 4) and stem.padding == (0, 0)
+    sizes = []
+    x = torch.randn(1, 3, 192, 192)
+    with torch.no_grad():
+        for stage in net.stages:
+            x = stage(x)
+            sizes.append(x.shape[-1])
+    assert sizes == [48, 24, 12, 6]
+    # The default (stride 2) is the original five-stage layout: a 3x3 stem, 96 x 96 after it.
+    old = build_rgb_backbone(
+        ModelConfig.preset("compact", tiny_cnn_widths=(16, 32, 64, 128, 128), tiny_cnn_stem_stride=2)
+    )
+    assert old.stages[0][0].kernel_size == (3, 3) and len(old.stages) == 5
+    assert sum(p.numel() for p in old.parameters()) == 245_392
+    # channels_last inside is an execution layout only: same output as the contiguous computation.
+    ref = torch.randn(2, 3, 64, 64)
+    with torch.no_grad():
+        a = net(ref)
+        h = ref
+        for stage in net.stages:
+            h = stage(h.contiguous())
+        b = h.mean(dim=(2, 3))
+    torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)
+    for bad in ({"tiny_cnn_stem_stride": 1}, {"tiny_cnn_widths": ()}, {"tiny_cnn_widths": (16, 0)}):
+        with pytest.raises(ValueError, match="tiny_cnn"):
+            ModelConfig.preset("compact", **bad)
 
 
 def test_lite0_build_is_random_and_reads_nothing(monkeypatch):
@@ -225,8 +261,9 @@ def test_compact_net_with_pretrained_lite0_runs():
     with pytest.raises(ValueError, match="the model's backbone is 'efficientnet_lite0', not 'resnet18'"):
         load_pretrained_backbone(net, "resnet18", "x.pth")
     load_pretrained_backbone(net, "efficientnet_lite0")
-    # 3,371,008 backbone + 163,968 projection (1280 -> 128) on top of the compact preset.
-    assert net.num_parameters() == 14_045_688
+    # The compact preset (10,696,952) with its TinyCNN (241,856) swapped for Lite0 (3,371,008) and a
+    # projection 1280 -> 128 (163,968).
+    assert net.num_parameters() == 10_696_952 - 241_856 + 3_371_008 + 163_968
     assert sum(p.numel() for p in net.encoder.rgb_backbone.parameters()) == 3_371_008
     net.eval()
     rgb = torch.randn(2, 3, 192, 192)

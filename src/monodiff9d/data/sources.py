@@ -6,7 +6,6 @@ Mask sources (``source(ref, rgb) -> list[Detection]``):
   Wild6D mask + annotation); each detection knows its ground-truth index.
 * :class:`MrcnnMasks`: the NOCS Mask R-CNN results (``mrcnn_results/*/results_*.pkl``).
 * :class:`SegmentationMasks`: DPDN-style ``segmentation_results`` pickles.
-* :class:`SegmenterMasks`: a :class:`monodiff9d.perception.Segmenter` run on the image.
 
 Depth sources (``source(ref, rgb, intrinsics) -> (H, W) float32 metres``):
 
@@ -14,7 +13,9 @@ Depth sources (``source(ref, rgb, intrinsics) -> (H, W) float32 metres``):
 * :class:`DepthFile`: a precomputed monocular depth map next to the image,
   ``<stem>_dinov2_depth.npy`` by default (:data:`DINOV2_LARGE_DEPTH` for the ViT-L maps that give
   the paper's numbers).
-* :class:`EstimatorDepth`: a :class:`monodiff9d.perception.DepthEstimator` run on the image.
+
+Sources that run a model on the image (a segmenter, a depth estimator) are in
+:mod:`monodiff9d.perception.sources`: ``perception`` builds on ``data``, never the reverse.
 
 All sources are picklable when their contents are (they are sent to DataLoader workers).
 """
@@ -33,7 +34,6 @@ from monodiff9d.data.frames import FrameRef
 from monodiff9d.data.io import read_depth_array
 from monodiff9d.data.nocs import Detections, NocsFrameRef, mrcnn_dir, read_mrcnn, read_segmentation, results_path
 from monodiff9d.geometry.camera import Intrinsics
-from monodiff9d.perception.base import DepthEstimator, Segmenter, check_depth_output
 
 DINOV2_DEPTH = "dinov2_depth.npy"  # the official pipeline's per-image monocular depth
 DINOV2_LARGE_DEPTH = "dinov2_large_depth.npy"  # the ViT-L maps behind the paper's numbers
@@ -73,7 +73,8 @@ class DepthSource(Protocol):
     def __call__(self, ref: FrameRef, rgb: np.ndarray, intrinsics: Intrinsics) -> np.ndarray: ...
 
 
-def _check_mask_shape(mask_shape: tuple[int, ...], rgb: np.ndarray, what: str) -> None:
+def check_mask_shape(mask_shape: tuple[int, ...], rgb: np.ndarray, what: str) -> None:
+    """Raise ``ValueError`` naming ``what`` unless masks ``(..., H, W)`` match the image ``(H, W, 3)``."""
     if tuple(mask_shape[-2:]) != tuple(rgb.shape[:2]):
         w, h = mask_shape[-1], mask_shape[-2]
         raise ValueError(f"{what}: masks are {w}x{h} but the image is {rgb.shape[1]}x{rgb.shape[0]}")
@@ -95,7 +96,7 @@ class GroundTruthMasks:
     def __call__(self, ref: FrameRef, rgb: np.ndarray) -> list[Detection]:
         gt = ref.read_ground_truth(self.model_extents)
         imap = ref.read_instance_map()
-        _check_mask_shape(imap.shape, rgb, str(ref.files().get("mask", ref.key)))
+        check_mask_shape(imap.shape, rgb, str(ref.files().get("mask", ref.key)))
         out = []
         for k in range(len(gt)):
             box = tuple(int(v) for v in gt.bboxes[k])
@@ -125,7 +126,7 @@ class _ResultFileMasks:
     def __call__(self, ref: FrameRef, rgb: np.ndarray) -> list[Detection]:
         path = self.path(ref)
         det = self.read(path)
-        _check_mask_shape(det.masks.shape, rgb, str(path))
+        check_mask_shape(det.masks.shape, rgb, str(path))
         return [
             Detection(int(det.class_ids[j]), float(det.scores[j]), tuple(int(v) for v in det.boxes[j]), det.masks[j])
             for j in range(len(det))
@@ -156,25 +157,6 @@ class SegmentationMasks(_ResultFileMasks):
 
     def read(self, path: Path) -> Detections:
         return read_segmentation(path)
-
-
-class SegmenterMasks:
-    """Run a :class:`~monodiff9d.perception.Segmenter` on the image."""
-
-    def __init__(self, segmenter: Segmenter, min_score: float = 0.0) -> None:
-        if not isinstance(segmenter, Segmenter):
-            raise TypeError(f"segmenter: expected a callable image -> list[Instance], got {type(segmenter).__name__}")
-        self.segmenter = segmenter
-        self.min_score = float(min_score)
-        self.name = f"segmenter:{getattr(segmenter, 'name', type(segmenter).__name__)}"
-
-    def __call__(self, ref: FrameRef, rgb: np.ndarray) -> list[Detection]:
-        out = []
-        for inst in self.segmenter(rgb):
-            _check_mask_shape(inst.mask.shape, rgb, f"{self.name} on {ref.key}")
-            if inst.score >= self.min_score:
-                out.append(Detection(int(inst.category), float(inst.score), tuple(inst.box), inst.mask))
-        return out
 
 
 class SensorDepth:
@@ -210,16 +192,3 @@ class DepthFile:
 
     def __call__(self, ref: FrameRef, rgb: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
         return read_depth_array(ref.side_file(self.suffix), shape=rgb.shape[:2])
-
-
-class EstimatorDepth:
-    """Run a :class:`~monodiff9d.perception.DepthEstimator` on the image."""
-
-    def __init__(self, estimator: DepthEstimator) -> None:
-        if not isinstance(estimator, DepthEstimator):
-            raise TypeError("estimator: expected a DepthEstimator (name, metadata, __call__(image, intrinsics))")
-        self.estimator = estimator
-        self.name = f"estimator:{estimator.name}"
-
-    def __call__(self, ref: FrameRef, rgb: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
-        return check_depth_output(self.estimator(rgb, intrinsics), rgb.shape, f"{self.name} on {ref.key}")

@@ -2,7 +2,7 @@
 
 Every backbone maps an ImageNet-normalised crop ``(B, 3, S, S)`` (torchvision's mean/std, what
 :func:`monodiff9d.data.samples.normalize_rgb` produces) to a pooled feature ``(B, width)``, with
-``width`` = :data:`monodiff9d.model.config.BACKBONE_WIDTH`:
+``width`` = :attr:`monodiff9d.model.config.ModelConfig.backbone_width`:
 
 * ``resnet18``: torchvision's ResNet18 without ``fc`` (512), the paper's backbone. Its ImageNet
   weights cannot be fetched here: :func:`load_pretrained_backbone` reads torchvision's file from a
@@ -14,7 +14,7 @@ Every backbone maps an ImageNet-normalised crop ``(B, 3, S, S)`` (torchvision's 
   timm's names. Those weights were trained on inputs scaled to about [-1, 1] (TensorFlow's
   ``(pixel - 127) / 128``), not on ImageNet mean/std, so :class:`EfficientNetLite0` converts its
   ImageNet-normalised input to that range first: callers feed it the same crops as the others.
-* ``tiny_cnn``: :class:`TinyCNN` (128), no pretrained weights.
+* ``tiny_cnn``: :class:`TinyCNN` (``ModelConfig.tiny_cnn_widths[-1]``), no pretrained weights.
 
 Building a backbone never reads a file or the network: weights come only from
 :func:`load_pretrained_backbone`, which checks every key and shape (errors name the file).
@@ -48,20 +48,33 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 
 
 class TinyCNN(nn.Module):
-    """A small image encoder for the ``compact`` preset: five stride-2 3x3 conv-BN-ReLU, global average pool.
+    """A small image encoder for the ``compact`` preset: conv-BN-ReLU stages, then global average pooling.
 
-    ``(B, 3, S, S)`` -> ``(B, widths[-1])``; about 40 M multiply-adds at S = 192 (ResNet18: ~1.3 G).
+    ``(B, 3, S, S)`` -> ``(B, widths[-1])``. Every stage halves the resolution with a 3x3 conv,
+    except the first when ``stem_stride`` > 2: a ``stem_stride x stem_stride`` patch embedding
+    (kernel = stride, no padding, as a ViT's), which takes the full-resolution layers out. The
+    defaults (five stride-2 stages) cost about 40 M multiply-adds at S = 192 (ResNet18: ~1.3 G).
+
+    The convolutions run in ``channels_last`` layout (the input is converted here), which oneDNN
+    executes faster on the CPU; the output is the same up to float rounding.
     """
 
-    def __init__(self, widths: tuple[int, ...] = (16, 32, 64, 128, 128)):
+    def __init__(self, widths: tuple[int, ...] = (16, 32, 64, 128, 128), stem_stride: int = 2):
         super().__init__()
         dims = (3, *widths)
+
+        def conv(i: int, a: int, b: int) -> nn.Conv2d:
+            if i == 0 and stem_stride > 2:
+                return nn.Conv2d(a, b, stem_stride, stride=stem_stride, bias=False)
+            return nn.Conv2d(a, b, 3, stride=2, padding=1, bias=False)
+
         self.stages = nn.ModuleList(
-            nn.Sequential(nn.Conv2d(a, b, 3, stride=2, padding=1, bias=False), nn.BatchNorm2d(b), nn.ReLU())
-            for a, b in itertools.pairwise(dims)
+            nn.Sequential(conv(i, a, b), nn.BatchNorm2d(b), nn.ReLU())
+            for i, (a, b) in enumerate(itertools.pairwise(dims))
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        x = x.contiguous(memory_format=torch.channels_last)
         for stage in self.stages:
             x = stage(x)
         return x.mean(dim=(2, 3))
@@ -109,7 +122,9 @@ def build_rgb_backbone(config: ModelConfig | str) -> nn.Module:
     if name == "efficientnet_lite0":
         return EfficientNetLite0()
     if name == "tiny_cnn":
-        return TinyCNN()
+        if isinstance(config, str):
+            return TinyCNN()
+        return TinyCNN(config.tiny_cnn_widths, config.tiny_cnn_stem_stride)
     raise ValueError(f"rgb_backbone: expected one of {RGB_BACKBONES}, got {name!r}")
 
 

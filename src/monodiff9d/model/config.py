@@ -25,9 +25,10 @@ BLOCK_TYPES: tuple[str, ...] = ("transformer", "mlp")
 SKIP_TYPES: tuple[str, ...] = ("concat", "residual", "none")
 RGB_BACKBONES: tuple[str, ...] = ("resnet18", "efficientnet_lite0", "tiny_cnn")
 
-#: Feature width of each RGB backbone's pooled output (ResNet18 without ``fc``: 512; EfficientNet-Lite0
-#: without its classifier: 1280). The backbones are in :mod:`monodiff9d.model.backbones`.
-BACKBONE_WIDTH: Mapping[str, int] = MappingProxyType({"resnet18": 512, "efficientnet_lite0": 1280, "tiny_cnn": 128})
+#: Feature width of the pretrained-architecture RGB backbones' pooled output (ResNet18 without ``fc``:
+#: 512; EfficientNet-Lite0 without its classifier: 1280). ``tiny_cnn``'s is its last width
+#: (:attr:`ModelConfig.tiny_cnn_widths`). The backbones are in :mod:`monodiff9d.model.backbones`.
+BACKBONE_WIDTH: Mapping[str, int] = MappingProxyType({"resnet18": 512, "efficientnet_lite0": 1280})
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,11 @@ class ModelConfig:
     #: ``efficientnet_lite0`` is timm's ``tf_efficientnet_lite0`` without its classifier, whose
     #: ImageNet weights ship as a package (:mod:`monodiff9d.model.backbones`).
     rgb_backbone: RgbBackbone = "resnet18"
+    #: ``tiny_cnn`` only: the channels of its conv-BN-ReLU stages (the last is its feature width) and
+    #: the stride of the first one. Stride 2 is a 3x3 conv like the later stages; a larger stride ``p``
+    #: is a ``p x p`` patch embedding, so every later stage sees ``(p/2)^2`` times fewer pixels.
+    tiny_cnn_widths: tuple[int, ...] = (16, 32, 64, 128, 128)
+    tiny_cnn_stem_stride: int = 2
     #: Width of each global feature (RGB and point cloud) after encoding and fusion.
     global_dim: int = 512
     #: Sinusoidal timestep embedding width (the Linear + SiLU that follows keeps the width).
@@ -99,6 +105,11 @@ class ModelConfig:
             raise ValueError(
                 f"ModelConfig.depth: must be odd (blocks pair up around the middle block), got {self.depth}"
             )
+        if not self.tiny_cnn_widths or min(self.tiny_cnn_widths) < 1 or int(self.tiny_cnn_stem_stride) < 2:
+            raise ValueError(
+                "ModelConfig.tiny_cnn_widths / tiny_cnn_stem_stride: need positive widths and a stride of at "
+                f"least 2, got {self.tiny_cnn_widths} / {self.tiny_cnn_stem_stride}"
+            )
         if not self.pointnet_widths or not self.tnet_conv_widths:
             raise ValueError("ModelConfig.pointnet_widths / tnet_conv_widths: must not be empty")
         if self.mlp_ratio <= 0 or self.fusion_mlp_ratio <= 0:
@@ -116,6 +127,8 @@ class ModelConfig:
     @property
     def backbone_width(self) -> int:
         """Pooled feature width of the RGB backbone (projected to ``global_dim`` when different)."""
+        if self.rgb_backbone == "tiny_cnn":
+            return self.tiny_cnn_widths[-1]
         return BACKBONE_WIDTH[self.rgb_backbone]
 
     @property
@@ -184,10 +197,16 @@ PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
     {
         # Exactly the official network: 394,560,664 parameters (+ the 60 BatchNorm buffers).
         "paper": MappingProxyType({}),
-        # Narrow and shallow: width 32 + 2*128 + 64 = 352, 3 blocks per part, a small CNN on the crop.
+        # Narrow and shallow: width 32 + 2*128 + 64 = 352, 3 blocks per part, a small CNN on the crop
+        # (a 4x4 patch stem, then three stride-2 stages: 192 -> 48 -> 24 -> 12 -> 6), PointNet without
+        # the feature transform. The CNN stem and the feature T-Net were two thirds of a CPU training
+        # step and do not help this network learn (docs/benchmarks.md, "Learning curves": x0-v1net).
         "compact": MappingProxyType(
             {
                 "rgb_backbone": "tiny_cnn",
+                "tiny_cnn_widths": (32, 64, 128, 128),
+                "tiny_cnn_stem_stride": 4,
+                "feature_transform": False,
                 "global_dim": 128,
                 "time_dim": 32,
                 "pointnet_widths": (32, 64, 128),
