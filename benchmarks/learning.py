@@ -46,9 +46,10 @@ DOCS = Path(__file__).resolve().parents[1] / "docs"
 METRICS = ("IoU50", "IoU75", "5deg5cm", "10deg5cm", "10deg10cm", "10deg", "10cm")
 LABELS = dict(zip(METRICS, ("3D50", "3D75", "5°5cm", "10°5cm", "10°10cm", "10°", "10cm"), strict=True))
 
-#: The compact preset before the CPU-speed change (a 3x3 stride-2 stem at 192x192, five stages, PointNet's
-#: feature transform): what ``x0-v1net`` trains, to show that the cheaper network learns as well.
-V1_COMPACT = {"tiny_cnn_widths": (16, 32, 64, 128, 128), "tiny_cnn_stem_stride": 2, "feature_transform": True}
+#: A cheaper compact network (a 4x4 patch stem, then three stride-2 stages, instead of five 3x3 stride-2
+#: stages from 192x192; no PointNet feature transform): about half the CPU model step. ``x0-patch-stem``
+#: measures what it costs in accuracy.
+PATCH_STEM = {"tiny_cnn_widths": (32, 64, 128, 128), "tiny_cnn_stem_stride": 4, "feature_transform": False}
 
 #: name -> (model overrides, diffusion preset and overrides, description). Model keys starting with
 #: ``_`` are run settings: ``_init`` (RGB backbone init), ``_amp`` (bfloat16 autocast), ``_steps`` and
@@ -61,7 +62,17 @@ CONFIGS: dict[str, tuple[dict, dict, str]] = {
     "x0": ({}, {"preset": "paper", "prediction_type": "sample"}, "x0 prediction"),
     "v": ({}, {"preset": "paper", "prediction_type": "v_prediction"}, "v prediction"),
     "x0-preset": ({}, {"preset": "x0"}, "the x0 preset as shipped (x0 prediction, rotation projected onto SO(3))"),
-    "x0-v1net": (V1_COMPACT, {"preset": "x0"}, "x0 preset, the compact network before the speed change"),
+    "x0-patch-stem": (
+        PATCH_STEM,
+        {"preset": "x0"},
+        "x0 preset, the cheaper patch-stem network (no feature T-Net)",
+    ),
+    "regression-patch-stem": (
+        {**PATCH_STEM, "diffusion": False},
+        {"preset": "paper"},
+        "the regression twin of the patch-stem network",
+    ),
+    "x0-no-ft": ({"feature_transform": False}, {"preset": "x0"}, "x0 preset, PointNet without its feature transform"),
     "x0-bf16": ({"_amp": True}, {"preset": "x0"}, "x0 preset, bfloat16 autocast (cpu_amp)"),
     "x0-long": (
         {"_steps": 3000, "_lr_step": 1500},
@@ -287,7 +298,7 @@ def write_docs(results: list[dict], args, sizes: dict) -> str:
         last = r["curve"][-1]
         v, t = last["val"], last["train"]
         rows.append(
-            f"| {r['name']} | {r['description']} | {last['step']} | "
+            f"| {r['name']} | {CONFIGS.get(r['name'], (0, 0, r['description']))[2]} | {last['step']} | "
             + " | ".join(f"{100 * v[m]:.1f}" for m in METRICS)
             + f" | {v['median_deg']:.1f}° / {v['median_cm']:.1f} cm"
             + f" | {100 * t['10deg10cm']:.1f} / {100 * t['IoU50']:.1f}"

@@ -7,7 +7,7 @@ This machine's speed varies about 2x from day to day, so speed is only compared 
 configuration runs in its own process (``PYTHONPATH`` = the source tree measured), and the runs of the
 code under test and of the baseline tree (e.g. a ``git worktree`` of an older commit) alternate,
 ``--repeats`` times each; the table gives the median. The first configuration is the recipe
-``configs/compact.yaml`` had before this work (the "v1" compact network, paper diffusion, batch 32,
+``configs/compact.yaml`` had before this work (the compact network, paper diffusion, batch 32,
 official augmentations, 2 DataLoader workers), which both trees run; the others change one thing at
 a time on this tree. A run trains ``--steps`` steps on generated scenes and times the steps after ``--warmup``
 through the trainer's progress hook: data loading, forward, backward and optimiser, all included.
@@ -26,10 +26,10 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _docs import machine, update_section
-from learning import V1_COMPACT
+from learning import PATCH_STEM
 
 SRC = Path(__file__).resolve().parents[1] / "src"
-SAME = "same recipe: v1 compact network, paper diffusion, 2 workers"
+SAME = "same recipe: compact, paper diffusion, 2 workers"
 
 RUN = r"""
 import json, sys, time
@@ -96,16 +96,16 @@ def main() -> int:
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
 
-    # The compact network before the speed change (the baseline's compact preset): the same recipe.
-    v1 = {f"model.{k}": list(v) if isinstance(v, tuple) else v for k, v in V1_COMPACT.items()}
+    # The cheaper network the learning benchmark measures as x0-patch-stem.
+    patch = {f"model.{k}": list(v) if isinstance(v, tuple) else v for k, v in PATCH_STEM.items()}
     # name -> (overrides of this tree's config, run on the baseline too?)
     variants = {
-        SAME: (v1, True),
-        "same, without the frame cache": ({**v1, "data.frame_cache_mb": 0}, False),
-        "same, Adam per-tensor loop": ({**v1, "optim.fused": False}, False),
-        "compact network now (4x4 patch stem, no feature T-Net)": ({}, False),
-        "+ 1 worker": ({"data.num_workers": 1}, False),
-        "+ bfloat16 autocast (cpu_amp): configs/compact.yaml": ({"data.num_workers": 1, "cpu_amp": True}, False),
+        SAME: ({}, True),
+        "without the frame cache": ({"data.frame_cache_mb": 0}, False),
+        "Adam per-tensor loop": ({"optim.fused": False}, False),
+        "1 worker": ({"data.num_workers": 1}, False),
+        "1 worker + bfloat16 autocast (cpu_amp)": ({"data.num_workers": 1, "cpu_amp": True}, False),
+        "1 worker, bf16, the patch-stem network": ({**patch, "data.num_workers": 1, "cpu_amp": True}, False),
     }
     res: dict[tuple[str, str], list[float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -153,9 +153,9 @@ Machine: {machine()}; load average {load} at the end. Command:
 `.venv/bin/python benchmarks/train_speed.py {" ".join(sys.argv[1:])}`.
 
 `Trainer.fit()` on 200 generated frames (20 scenes), batch 32, official augmentations, paper diffusion. The
-first row is the recipe `configs/compact.yaml` had before this work (the compact network of then,
-"v1": a 3x3 stride-2 CNN stem at 192x192 and PointNet's feature transform; 2 DataLoader workers), run by
-both trees; the rows below change one thing at a time, down to `configs/compact.yaml` as it now runs.
+first row is the recipe `configs/compact.yaml` had before this work (the compact network, 2 DataLoader
+workers), run by both trees; the rows below change one thing at a time on this tree. The last row is the
+cheaper patch-stem network, which the learning benchmark shows learning rotation more slowly.
 {args.steps} steps per run, the
 first {args.warmup} not timed; median of {args.repeats} runs, each in its own process, the trees
 alternating. `{args.baseline_label}`: the code before this change (`--baseline-src`).

@@ -66,10 +66,14 @@ def test_backbone_output_is_pooled_feature(name):
 
 
 def test_tiny_cnn_stem_and_widths_come_from_the_config():
-    """The compact preset's TinyCNN: a 4x4 patch stem (192 -> 48), three stride-2 stages (-> 6), 128 out."""
+    """The compact preset's TinyCNN: five 3x3 stride-2 stages (192 -> 6); a 4x4 patch stem on request."""
     cfg = ModelConfig.preset("compact")
-    net = build_rgb_backbone(cfg).eval()
+    old = build_rgb_backbone(cfg).eval()
     assert cfg.backbone_width == cfg.tiny_cnn_widths[-1] == 128
+    assert old.stages[0][0].kernel_size == (3, 3) and len(old.stages) == 5
+    assert sum(p.numel() for p in old.parameters()) == 245_392
+    patch = ModelConfig.preset("compact", tiny_cnn_widths=(32, 64, 128, 128), tiny_cnn_stem_stride=4)
+    net = build_rgb_backbone(patch).eval()
     assert sum(p.numel() for p in net.parameters()) == 241_856
     stem = net.stages[0][0]
     assert stem.kernel_size == (4, 4) and stem.stride == (4, 4) and stem.padding == (0, 0)
@@ -80,12 +84,6 @@ def test_tiny_cnn_stem_and_widths_come_from_the_config():
             x = stage(x)
             sizes.append(x.shape[-1])
     assert sizes == [48, 24, 12, 6]
-    # The default (stride 2) is the original five-stage layout: a 3x3 stem, 96 x 96 after it.
-    old = build_rgb_backbone(
-        ModelConfig.preset("compact", tiny_cnn_widths=(16, 32, 64, 128, 128), tiny_cnn_stem_stride=2)
-    )
-    assert old.stages[0][0].kernel_size == (3, 3) and len(old.stages) == 5
-    assert sum(p.numel() for p in old.parameters()) == 245_392
     # channels_last inside is an execution layout only: same output as the contiguous computation.
     ref = torch.randn(2, 3, 64, 64)
     with torch.no_grad():
@@ -261,9 +259,9 @@ def test_compact_net_with_pretrained_lite0_runs():
     with pytest.raises(ValueError, match="the model's backbone is 'efficientnet_lite0', not 'resnet18'"):
         load_pretrained_backbone(net, "resnet18", "x.pth")
     load_pretrained_backbone(net, "efficientnet_lite0")
-    # The compact preset (10,696,952) with its TinyCNN (241,856) swapped for Lite0 (3,371,008) and a
+    # The compact preset (10,756,104) with its TinyCNN (245,392) swapped for Lite0 (3,371,008) and a
     # projection 1280 -> 128 (163,968).
-    assert net.num_parameters() == 10_696_952 - 241_856 + 3_371_008 + 163_968
+    assert net.num_parameters() == 10_756_104 - 245_392 + 3_371_008 + 163_968
     assert sum(p.numel() for p in net.encoder.rgb_backbone.parameters()) == 3_371_008
     net.eval()
     rgb = torch.randn(2, 3, 192, 192)

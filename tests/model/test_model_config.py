@@ -27,7 +27,7 @@ def test_compact_preset_is_narrow_and_shallow():
     cfg = ModelConfig.preset("compact")
     assert cfg.denoiser_width == 32 + 2 * 128 + 64 == 352
     assert cfg.depth == 3 and cfg.num_skips == 1
-    assert cfg.rgb_backbone == "tiny_cnn" and cfg.tiny_cnn_stem_stride == 4 and not cfg.feature_transform
+    assert cfg.rgb_backbone == "tiny_cnn" and cfg.tiny_cnn_stem_stride == 2 and cfg.feature_transform
 
 
 @pytest.mark.parametrize(

@@ -197,16 +197,12 @@ PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
     {
         # Exactly the official network: 394,560,664 parameters (+ the 60 BatchNorm buffers).
         "paper": MappingProxyType({}),
-        # Narrow and shallow: width 32 + 2*128 + 64 = 352, 3 blocks per part, a small CNN on the crop
-        # (a 4x4 patch stem, then three stride-2 stages: 192 -> 48 -> 24 -> 12 -> 6), PointNet without
-        # the feature transform. The CNN stem and the feature T-Net were two thirds of a CPU training
-        # step and do not help this network learn (docs/benchmarks.md, "Learning curves": x0-v1net).
+        # Narrow and shallow: width 32 + 2*128 + 64 = 352, 3 blocks per part, a small CNN on the crop.
+        # A cheaper CNN (a 4x4 patch stem) without PointNet's feature transform halves the model step on a
+        # CPU but learns rotation more slowly (docs/benchmarks.md, "Learning curves": x0-patch-stem).
         "compact": MappingProxyType(
             {
                 "rgb_backbone": "tiny_cnn",
-                "tiny_cnn_widths": (32, 64, 128, 128),
-                "tiny_cnn_stem_stride": 4,
-                "feature_transform": False,
                 "global_dim": 128,
                 "time_dim": 32,
                 "pointnet_widths": (32, 64, 128),
