@@ -103,6 +103,38 @@ _BACKENDS: tuple[Backend, ...] = (
         False,
         "DPDN-style `segmentation_results/<name>/results_*.pkl`; option `directory` (required)",
     ),
+    Backend(
+        "dinov2-dpt",
+        "depth",
+        "monodiff9d.perception.depth_transformers:Dinov2DptEstimator",
+        True,
+        "a folder with `config.json` + `model.safetensors` (+ `preprocessor_config.json`) of "
+        "`facebook/dpt-dinov2-{small,base,large,giant}-nyu`, or that hub id in the offline Hugging Face cache "
+        "(`HF_HUB_CACHE` / `HF_HOME`); nothing is downloaded. Options `size` (required: small/base/large/giant), "
+        "`model` (folder or hub id; default `facebook/dpt-dinov2-<size>-nyu`), `device`, `dtype`, `batch_size`, "
+        "`flip_average`, `cache_dir`, `revision`",
+        "the paper's depth: DINOv2 ViT-L + DPT, NYU (size='large')",
+    ),
+    Backend(
+        "depth-anything-metric",
+        "depth",
+        "monodiff9d.perception.depth_transformers:DepthAnythingMetricEstimator",
+        True,
+        "a folder with `config.json` + `model.safetensors` (+ `preprocessor_config.json`) of "
+        "`depth-anything/Depth-Anything-V2-Metric-Indoor-{Small,Base,Large}-hf`, or that hub id in the offline "
+        "Hugging Face cache; nothing is downloaded. Options `size` (required: small/base/large), `model`, `device`, "
+        "`dtype`, `batch_size`, `flip_average`, `cache_dir`, `revision`",
+    ),
+    Backend(
+        "zoedepth",
+        "depth",
+        "monodiff9d.perception.depth_transformers:ZoeDepthEstimator",
+        True,
+        "a folder with `config.json` + `model.safetensors` (+ `preprocessor_config.json`) of `Intel/zoedepth-nyu` "
+        "(or `-nyu-kitti`, `-kitti`), or that hub id in the offline Hugging Face cache; nothing is downloaded. "
+        "Options `model` (default `Intel/zoedepth-nyu`), `device`, `dtype`, `batch_size`, `flip_average`, "
+        "`cache_dir`, `revision`",
+    ),
 )
 
 #: name -> backend, per kind.

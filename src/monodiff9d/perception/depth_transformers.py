@@ -1,0 +1,842 @@
+"""Monocular metric depth from ``transformers`` models: DINOv2 + DPT (the paper's depth), Depth Anything V2
+metric and ZoeDepth, each a :class:`~monodiff9d.perception.DepthEstimator`.
+
+* :class:`Dinov2DptEstimator` (``dinov2-dpt``): ``DPTForDepthEstimation`` on a DINOv2 backbone trained on NYU
+  Depth v2, the ``facebook/dpt-dinov2-{small,base,large,giant}-nyu`` family. The paper's numbers use ViT-L
+  (``size="large"``).
+* :class:`DepthAnythingMetricEstimator` (``depth-anything-metric``): ``DepthAnythingForDepthEstimation`` with a
+  metric head (``depth_estimation_type: "metric"``), e.g.
+  ``depth-anything/Depth-Anything-V2-Metric-Indoor-{Small,Base,Large}-hf`` (``max_depth`` 20 m).
+* :class:`ZoeDepthEstimator` (``zoedepth``): ``ZoeDepthForDepthEstimation``, e.g. ``Intel/zoedepth-nyu``.
+
+Weights come from the user, never from the network: ``model`` is either a local folder holding the files
+``save_pretrained`` writes (``config.json`` + ``model.safetensors``, and ``preprocessor_config.json`` as the hub
+repositories have), or a hub id looked up in the offline Hugging Face cache (``HF_HUB_CACHE``, else
+``HF_HOME/hub``, else ``~/.cache/huggingface/hub``, read when the estimator is built). Nothing is ever downloaded,
+whatever ``HF_HUB_OFFLINE`` says.
+
+Every estimator maps an ``(H, W, 3) uint8`` RGB image to an ``(H, W) float32`` depth map in metres along the
+optical axis. The camera is accepted for the protocol but not used: these networks take no intrinsics, so their
+metric scale is the one of the training camera (NYU's Kinect, fx ~ 519 px at 640x480 for the NYU models).
+
+The preprocessing is the model's own, read from ``preprocessor_config.json`` (the family's published values when
+the folder has none), and implemented here in torch rather than by calling the ``transformers`` image processor,
+for three reasons: the estimator must know exactly where the image lies in the network input (resize, padding) to
+map the prediction back onto the image's pixels, which the processor does not report; the ``dpt-dinov2-*``
+processor configs written by the conversion script carry the padding multiple as ``size_divisibility``, which the
+``transformers`` 5 DPT processor does not read (it then fails on ``do_pad`` with no ``size_divisor``); and the
+steps run batched on the estimator's device. The steps reproduce the processors' arithmetic (the tests compare the
+two on the same image).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from monodiff9d.geometry.camera import Intrinsics
+from monodiff9d.perception.base import check_depth_output
+
+__all__ = ["DepthAnythingMetricEstimator", "Dinov2DptEstimator", "ZoeDepthEstimator", "hub_cache_dir"]
+
+#: DINOv2 ViT width per size name (the ``hidden_size`` of the backbone config).
+DINOV2_HIDDEN_SIZES: Mapping[str, int] = MappingProxyType({"small": 384, "base": 768, "large": 1024, "giant": 1536})
+
+_DTYPES: Mapping[str, torch.dtype] = MappingProxyType(
+    {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
+)
+_WEIGHT_FILES = ("model.safetensors", "model.safetensors.index.json", "pytorch_model.bin")
+_COMMIT = re.compile(r"[0-9a-f]{40}")
+# Which backend each config.json model_type belongs to, for the hint in a wrong-architecture error.
+_BACKEND_OF_MODEL_TYPE = {"dpt": "dinov2-dpt", "depth_anything": "depth-anything-metric", "zoedepth": "zoedepth"}
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Where the files are
+
+
+def hub_cache_dir(cache_dir: str | os.PathLike[str] | None = None) -> Path:
+    """The Hugging Face hub cache folder: ``cache_dir`` if given, else ``HF_HUB_CACHE`` (or the legacy
+    ``HUGGINGFACE_HUB_CACHE``), else ``HF_HOME/hub``, else ``XDG_CACHE_HOME/huggingface/hub``, else
+    ``~/.cache/huggingface/hub``. The environment is read at each call (``huggingface_hub`` reads it once, at
+    import, so a variable set afterwards would be missed)."""
+    if cache_dir is not None:
+        return Path(cache_dir).expanduser()
+    env = os.environ
+    for var in ("HF_HUB_CACHE", "HUGGINGFACE_HUB_CACHE"):
+        if env.get(var):
+            return Path(os.path.expandvars(env[var])).expanduser()
+    if env.get("HF_HOME"):
+        return Path(os.path.expandvars(env["HF_HOME"])).expanduser() / "hub"
+    xdg = env.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(xdg) / "huggingface" / "hub"
+
+
+def _looks_like_hub_id(model: str) -> bool:
+    return bool(re.fullmatch(r"[A-Za-z0-9][\w.-]*/[\w.-]+", model)) and not model.startswith(".")
+
+
+def _resolve_model(
+    model: str | os.PathLike[str], cache_dir: str | os.PathLike[str] | None, revision: str, what: str
+) -> tuple[Path, dict[str, Any]]:
+    """The folder holding the model files, and how it was found (for the metadata).
+
+    A path to an existing folder is used as is; a hub id (``org/name``) that is not a folder is looked up in the
+    offline cache: ``<cache>/models--org--name/refs/<revision>`` names the commit whose files lie in
+    ``snapshots/<commit>/``.
+    """
+    text = os.fspath(model)
+    path = Path(text).expanduser()
+    if path.is_dir():
+        return path, {"model_path": str(path)}
+    if path.exists():
+        raise FileNotFoundError(
+            f"{what}: model={text!r} is a file; expected a folder with config.json and model.safetensors "
+            "(what save_pretrained writes) or a hub id in the offline Hugging Face cache"
+        )
+    if not _looks_like_hub_id(text):
+        raise FileNotFoundError(
+            f"{what}: model folder {str(path)!r} does not exist; expected a folder with config.json and "
+            "model.safetensors (+ preprocessor_config.json) or a hub id such as 'facebook/dpt-dinov2-large-nyu'"
+        )
+    cache = hub_cache_dir(cache_dir)
+    repo = cache / ("models--" + text.replace("/", "--"))
+    hint = (
+        f"nothing is downloaded: put the repository's files (config.json, model.safetensors, "
+        f"preprocessor_config.json) in a folder and pass model=<folder>, or fill the cache where there is internet "
+        f"(`hf download {text}`) and point HF_HUB_CACHE or HF_HOME at it"
+    )
+    if not repo.is_dir():
+        raise FileNotFoundError(
+            f"{what}: model={text!r} is neither a folder nor a hub id in the offline Hugging Face cache "
+            f"{str(cache)!r} (no {repo.name}/); {hint}"
+        )
+    if _COMMIT.fullmatch(revision):
+        commit = revision
+    else:
+        ref = repo / "refs" / revision
+        if not ref.is_file():
+            raise FileNotFoundError(
+                f"{what}: hub id {text!r} is in the cache {str(cache)!r} but has no revision {revision!r} "
+                f"({ref} is missing); {hint}"
+            )
+        commit = ref.read_text().strip()
+    snapshot = repo / "snapshots" / commit
+    if not snapshot.is_dir():
+        raise FileNotFoundError(
+            f"{what}: hub id {text!r} revision {revision!r} points at commit {commit} but {snapshot} is missing; {hint}"
+        )
+    return snapshot, {"model_path": str(snapshot), "hub_id": text, "revision": revision, "commit": commit}
+
+
+def _read_json(path: Path, what: str) -> dict[str, Any]:
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"{what}: could not read {path} as JSON: {e}") from e
+    if not isinstance(data, dict):
+        raise ValueError(f"{what}: {path} should hold a JSON object, got {type(data).__name__}")
+    return data
+
+
+def _weights_file(folder: Path, what: str) -> Path:
+    for name in _WEIGHT_FILES:
+        # is_file follows links, so a hub-cache snapshot whose blob is missing counts as missing
+        if (folder / name).is_file():
+            return folder / name
+    raise FileNotFoundError(
+        f"{what}: no weights in {folder}; expected model.safetensors (or {', '.join(_WEIGHT_FILES[1:])})"
+    )
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Preprocessing
+
+
+@dataclass(frozen=True)
+class _Axis:
+    """An affine map of pixel-centre coordinates along one image axis: ``out = a * in + b``."""
+
+    a: float = 1.0
+    b: float = 0.0
+
+    def then(self, other: _Axis) -> _Axis:
+        return _Axis(other.a * self.a, other.a * self.b + other.b)
+
+
+def _resize_axis(n: int, m: int, align_corners: bool = False) -> _Axis:
+    """Where a pixel centre goes when an axis of ``n`` pixels is resized to ``m``."""
+    if align_corners:
+        return _Axis((m - 1) / (n - 1) if n > 1 else 1.0, 0.0)
+    return _Axis(m / n, 0.5 * m / n - 0.5)
+
+
+def _center_pad(size: int, multiple: int) -> tuple[int, int]:
+    """The (before, after) padding that brings ``size`` to a multiple of ``multiple``, centred like DINOv2's
+    ``CenterPadding`` and the DPT processor's ``pad_image``."""
+    pad = math.ceil(size / multiple) * multiple - size
+    return pad // 2, pad - pad // 2
+
+
+# PIL resample codes (what preprocessor_config.json stores) -> torchvision / torch interpolation mode names.
+_RESAMPLE = {0: "nearest-exact", 2: "bilinear", 3: "bicubic"}
+
+
+@dataclass(frozen=True)
+class _Preprocessing:
+    """The steps of a ``DPTImageProcessor`` (``style="dpt"``: resize, rescale + normalise, centre zero padding)
+    or a ``ZoeDepthImageProcessor`` (``style="zoedepth"``: rescale, reflect padding, resize, normalise), with the
+    values of a ``preprocessor_config.json``. ``multiple`` is the network's patch size: an input that the steps
+    leave at another size is centre-padded with zeros up to it (the network would otherwise drop the last
+    pixels)."""
+
+    style: str
+    do_resize: bool
+    height: int
+    width: int
+    keep_aspect_ratio: bool
+    ensure_multiple_of: int
+    resample: int
+    do_rescale: bool
+    rescale_factor: float
+    do_normalize: bool
+    image_mean: tuple[float, float, float]
+    image_std: tuple[float, float, float]
+    do_pad: bool
+    size_divisor: int | None
+    multiple: int
+
+    @classmethod
+    def from_config(
+        cls, style: str, defaults: Mapping[str, Any], config: Mapping[str, Any], multiple: int, source: str
+    ):
+        """``config`` (a parsed ``preprocessor_config.json``, possibly empty) over ``defaults``; ``source`` names
+        the file in errors."""
+        v = {**defaults, **{k: val for k, val in config.items() if val is not None}}
+        # the dpt-dinov2 conversion script stores the padding multiple under the old name size_divisibility
+        divisor = config.get("size_divisor") or config.get("size_divisibility") or defaults.get("size_divisor")
+        size = v.get("size") or {}
+        if not (isinstance(size, Mapping) and "height" in size and "width" in size):
+            raise ValueError(f"{source}: 'size' should be {{'height': int, 'width': int}}, got {size!r}")
+        multiple_of = v.get("ensure_multiple_of", 1)
+        if not (float(multiple_of).is_integer() and multiple_of >= 1):
+            raise ValueError(f"{source}: 'ensure_multiple_of' should be a positive integer, got {multiple_of!r}")
+        resample = int(v.get("resample", 3))
+        if resample not in _RESAMPLE or (style == "zoedepth" and resample == 0):
+            raise ValueError(
+                f"{source}: 'resample' {resample} is not supported; expected 2 (bilinear) or 3 (bicubic)"
+                + (" or 0 (nearest)" if style == "dpt" else "")
+            )
+        mean, std = tuple(float(x) for x in v["image_mean"]), tuple(float(x) for x in v["image_std"])
+        if len(mean) != 3 or len(std) != 3 or min(std) <= 0:
+            raise ValueError(f"{source}: 'image_mean' / 'image_std' should be 3 values (std > 0), got {mean}, {std}")
+        if v.get("do_pad") and style == "dpt" and not divisor:
+            raise ValueError(f"{source}: 'do_pad' is true but there is no 'size_divisor' to pad to")
+        return cls(
+            style=style,
+            do_resize=bool(v.get("do_resize", True)),
+            height=int(size["height"]),
+            width=int(size["width"]),
+            keep_aspect_ratio=bool(v.get("keep_aspect_ratio", False)),
+            ensure_multiple_of=int(multiple_of),
+            resample=resample,
+            do_rescale=bool(v.get("do_rescale", True)),
+            rescale_factor=float(v.get("rescale_factor", 1 / 255)),
+            do_normalize=bool(v.get("do_normalize", True)),
+            image_mean=mean,
+            image_std=std,
+            do_pad=bool(v.get("do_pad", False)),
+            size_divisor=int(divisor) if divisor else None,
+            multiple=int(multiple),
+        )
+
+    def resized_size(self, h: int, w: int) -> tuple[int, int]:
+        """The processors' ``get_resize_output_image_size``: to (height, width), with keep_aspect_ratio scaling
+        both axes by the factor closer to 1, then each side rounded to a multiple of ensure_multiple_of (never
+        below one multiple)."""
+        sh, sw = self.height / h, self.width / w
+        if self.keep_aspect_ratio:
+            if abs(1 - sw) < abs(1 - sh):
+                sh = sw
+            else:
+                sw = sh
+        m = self.ensure_multiple_of
+        # Python's round and numpy's both round half to even, as the two processors do
+        return max(m, round(sh * h / m) * m), max(m, round(sw * w / m) * m)
+
+    def __call__(self, image: torch.Tensor) -> tuple[torch.Tensor, _Axis, _Axis]:
+        """``(3, H, W) uint8`` -> the network input ``(3, h, w) float32`` and the maps of the image's pixel
+        centres into it along y and x."""
+        if self.style == "zoedepth":
+            return self._zoedepth(image)
+        return self._dpt(image)
+
+    def _normalize(self, x: torch.Tensor, rescale: bool) -> torch.Tensor:
+        from torchvision.transforms.v2 import functional as tvF
+
+        mean = torch.tensor(self.image_mean, dtype=torch.float32, device=x.device)
+        std = torch.tensor(self.image_std, dtype=torch.float32, device=x.device)
+        if rescale and self.do_normalize:
+            # the DPT processor fuses the two: (x - mean / f) / (std / f); same arithmetic, same float rounding
+            return tvF.normalize(x, mean * (1.0 / self.rescale_factor), std * (1.0 / self.rescale_factor))
+        if rescale:
+            x = x * self.rescale_factor
+        return tvF.normalize(x, mean, std) if self.do_normalize else x
+
+    def _dpt(self, image: torch.Tensor) -> tuple[torch.Tensor, _Axis, _Axis]:
+        from torchvision.transforms.v2 import functional as tvF
+
+        h, w = image.shape[-2:]
+        ay, ax = _Axis(), _Axis()
+        if self.do_resize:
+            nh, nw = self.resized_size(h, w)
+            # resized as uint8, antialiased, like the processor (torchvision rounds the result back to uint8)
+            image = tvF.resize(
+                image, [nh, nw], interpolation=tvF.InterpolationMode(_RESAMPLE[self.resample]), antialias=True
+            )
+            ay, ax = ay.then(_resize_axis(h, nh)), ax.then(_resize_axis(w, nw))
+        x = self._normalize(image.to(torch.float32), self.do_rescale)
+        if self.do_pad and self.size_divisor:
+            x, ay, ax = _pad_to(x, self.size_divisor, ay, ax)
+        return _pad_to(x, self.multiple, ay, ax)
+
+    def _zoedepth(self, image: torch.Tensor) -> tuple[torch.Tensor, _Axis, _Axis]:
+        from torchvision.transforms.v2 import functional as tvF
+
+        h, w = image.shape[-2:]
+        ay, ax = _Axis(), _Axis()
+        x = image.to(torch.float32)
+        if self.do_rescale:
+            x = x * self.rescale_factor
+        if self.do_pad:
+            # ZoeDepth's reflect padding against border artefacts: int(sqrt(side / 2) * 3) on each side
+            ph, pw = int(np.sqrt(h / 2) * 3), int(np.sqrt(w / 2) * 3)
+            if ph >= h or pw >= w:
+                raise ValueError(f"ZoeDepth: image {h}x{w} is too small for its reflect padding ({ph}, {pw})")
+            x = tvF.pad(x, padding=[pw, ph], padding_mode="reflect")
+            ay, ax = ay.then(_Axis(1.0, ph)), ax.then(_Axis(1.0, pw))
+            h, w = h + 2 * ph, w + 2 * pw
+        if self.do_resize:
+            nh, nw = self.resized_size(h, w)
+            # ZoeDepth's processor resizes the float image with align_corners=True (not antialiased)
+            x = F.interpolate(x[None], (nh, nw), mode=_RESAMPLE[self.resample], align_corners=True)[0]
+            ay, ax = ay.then(_resize_axis(h, nh, True)), ax.then(_resize_axis(w, nw, True))
+        x = self._normalize(x, rescale=False)
+        return _pad_to(x, self.multiple, ay, ax)
+
+
+def _pad_to(x: torch.Tensor, multiple: int, ay: _Axis, ax: _Axis) -> tuple[torch.Tensor, _Axis, _Axis]:
+    """Centre zero padding of a ``(3, h, w)`` tensor to a multiple of ``multiple``."""
+    (top, bottom), (left, right) = _center_pad(x.shape[-2], multiple), _center_pad(x.shape[-1], multiple)
+    if top or bottom or left or right:
+        x = F.pad(x, (left, right, top, bottom))
+    return x, ay.then(_Axis(1.0, top)), ax.then(_Axis(1.0, left))
+
+
+def _sample_back(
+    pred: torch.Tensor, net_hw: tuple[int, int], ay: _Axis, ax: _Axis, out_hw: tuple[int, int]
+) -> torch.Tensor:
+    """Bilinear resampling of predictions ``(B, h', w')`` that cover the network input ``net_hw`` onto the image's
+    ``(H, W)`` pixels, whose centres map into the network input by ``ay``, ``ax``: one interpolation, the same as
+    resizing the prediction to the network input (``align_corners=False``), undoing the padding and resizing to
+    ``(H, W)``, without the rounding of the intermediate steps."""
+    b = pred.shape[0]
+    # image pixel centre -> network input centre; the prediction spans the network input, so in grid_sample's
+    # [-1, 1] edge coordinates (align_corners=False) a network-input centre c sits at (c + 0.5) / size * 2 - 1.
+    # Computed in float64 on the CPU (not every device has float64), then moved.
+    ys = torch.arange(out_hw[0], dtype=torch.float64) * ay.a + ay.b
+    xs = torch.arange(out_hw[1], dtype=torch.float64) * ax.a + ax.b
+    gy = ((ys + 0.5) / net_hw[0] * 2 - 1).to(device=pred.device, dtype=torch.float32)
+    gx = ((xs + 0.5) / net_hw[1] * 2 - 1).to(device=pred.device, dtype=torch.float32)
+    grid = torch.stack(torch.broadcast_tensors(gx[None, :], gy[:, None]), dim=-1)
+    out = F.grid_sample(
+        pred[:, None], grid[None].expand(b, -1, -1, -1), mode="bilinear", padding_mode="border", align_corners=False
+    )
+    return out[:, 0]
+
+
+# --------------------------------------------------------------------------------------------------------------
+# The estimators
+
+
+def _torch_device_dtype(
+    device: str | torch.device, dtype: str | torch.dtype, what: str
+) -> tuple[torch.device, torch.dtype]:
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, TypeError) as e:
+        raise ValueError(f"{what}: device={device!r} is not a torch device ('cpu', 'cuda', 'cuda:1', ...)") from e
+    if isinstance(dtype, torch.dtype):
+        names = {v: k for k, v in _DTYPES.items()}
+        if dtype not in names:
+            raise ValueError(f"{what}: dtype={dtype!r}; expected one of {', '.join(_DTYPES)}")
+        dtype = names[dtype]
+    if dtype not in _DTYPES:
+        raise ValueError(f"{what}: dtype={dtype!r}; expected one of {', '.join(_DTYPES)}")
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"{what}: device={device!r} but CUDA is not available on this machine; use device='cpu'")
+    if dtype == "float16" and dev.type != "cuda":
+        raise ValueError(
+            f"{what}: dtype='float16' needs a CUDA device (device={device!r}); on the CPU use 'bfloat16' or 'float32'"
+        )
+    if dtype == "bfloat16" and dev.type == "cuda" and not torch.cuda.is_bf16_supported():
+        raise ValueError(f"{what}: this GPU does not support dtype='bfloat16'; use 'float16' or 'float32'")
+    return dev, _DTYPES[dtype]
+
+
+class _TransformersDepth:
+    """Shared by the three estimators: loading, preprocessing, batching, mapping the prediction back.
+
+    Subclasses set ``backend``, ``model_type``, the ``transformers`` class name, the family's preprocessing
+    defaults, and check the loaded config in :meth:`_check_config`.
+    """
+
+    backend: ClassVar[str]
+    model_type: ClassVar[str]
+    model_class: ClassVar[str]
+    preprocessor_style: ClassVar[str]
+    preprocessor_defaults: ClassVar[Mapping[str, Any]]
+    expected: ClassVar[str]  # what the folder should hold, for the wrong-architecture error
+
+    name: str
+    metadata: Mapping[str, Any]
+
+    def __init__(
+        self,
+        model: str | os.PathLike[str],
+        *,
+        device: str | torch.device = "cpu",
+        dtype: str | torch.dtype = "float32",
+        batch_size: int = 4,
+        flip_average: bool = False,
+        cache_dir: str | os.PathLike[str] | None = None,
+        revision: str = "main",
+    ) -> None:
+        what = self.backend
+        if not (isinstance(batch_size, int) and not isinstance(batch_size, bool) and batch_size >= 1):
+            raise ValueError(f"{what}: batch_size should be an integer >= 1, got {batch_size!r}")
+        self.device, self.dtype = _torch_device_dtype(device, dtype, what)
+        self.batch_size = batch_size
+        self.flip_average = bool(flip_average)
+        folder, source = _resolve_model(model, cache_dir, revision, what)
+        config_file = folder / "config.json"
+        if not config_file.is_file():
+            raise FileNotFoundError(
+                f"{what}: {config_file} is missing; the model folder needs config.json and model.safetensors"
+            )
+        raw = _read_json(config_file, what)
+        if raw.get("model_type") != self.model_type:
+            other = _BACKEND_OF_MODEL_TYPE.get(raw.get("model_type"))
+            raise ValueError(
+                f"{what}: {config_file} is a {raw.get('model_type')!r} model; expected {self.expected}"
+                + (f" (this folder is for the {other!r} backend)" if other and other != self.backend else "")
+            )
+        weights = _weights_file(folder, what)
+
+        import transformers
+
+        cls = getattr(transformers, self.model_class)
+        try:
+            config = cls.config_class.from_pretrained(folder, local_files_only=True)
+        except (OSError, ValueError, TypeError, KeyError) as e:
+            raise ValueError(f"{what}: {config_file} is not a valid {cls.config_class.__name__}: {e}") from e
+        info = self._check_config(config, config_file)
+        try:
+            net, loading = cls.from_pretrained(
+                folder, config=config, dtype=self.dtype, local_files_only=True, output_loading_info=True
+            )
+        except Exception as e:  # safetensors, torch and transformers each raise their own types for a bad file
+            raise RuntimeError(f"{what}: could not load the weights {weights}: {type(e).__name__}: {e}") from e
+        missing = list(loading.get("missing_keys", ())) + [str(k) for k in loading.get("mismatched_keys", ())]
+        if missing:
+            # transformers would fill these with random values and only log a warning
+            raise RuntimeError(
+                f"{what}: {weights} lacks {len(missing)} of the {self.model_class} weights (e.g. {missing[:3]}); "
+                "it belongs to another architecture or size"
+            )
+        self.model = net.to(self.device).eval().requires_grad_(False)
+
+        pre_file = folder / "preprocessor_config.json"
+        pre = _read_json(pre_file, what) if pre_file.is_file() else {}
+        kind = pre.get("image_processor_type", "")
+        family = "ZoeDepthImageProcessor" if self.preprocessor_style == "zoedepth" else "DPTImageProcessor"
+        if kind and not kind.startswith(family):
+            raise ValueError(f"{what}: {pre_file} is for a {kind}; expected a {family} configuration")
+        self.preprocessing = _Preprocessing.from_config(
+            self.preprocessor_style, self.preprocessor_defaults, pre, info["patch_size"], str(pre_file)
+        )
+        self.name = info.pop("name")
+        self.metadata = MappingProxyType(
+            {
+                "backend": self.backend,
+                "model": os.fspath(model),
+                **source,
+                "weights": str(weights),
+                "architecture": self.model_class,
+                **info,
+                "preprocessor_config": str(pre_file) if pre else None,
+                "preprocessing": MappingProxyType(asdict(self.preprocessing)),
+                "input_size": self._input_size_text(),
+                "dtype": str(self.dtype).removeprefix("torch."),
+                "device": str(self.device),
+                "batch_size": self.batch_size,
+                "flip_average": self.flip_average,
+                "units": "metres",
+            }
+        )
+
+    # -- per family --------------------------------------------------------------------------------------------
+
+    def _check_config(self, config: Any, config_file: Path) -> dict[str, Any]:
+        """Raise if the config is not what this backend expects; return the metadata entries (with ``name`` and
+        ``patch_size``)."""
+        raise NotImplementedError
+
+    def _input_size_text(self) -> str:
+        p = self.preprocessing
+        if not p.do_resize:
+            side = f"the image's own size, padded to a multiple of {p.size_divisor or p.multiple}"
+            return side if p.style == "dpt" else "the image's own size"
+        how = "keeping the aspect ratio (the side closer to its target)" if p.keep_aspect_ratio else "stretched"
+        return f"resized to {p.height}x{p.width} {how}, sides multiples of {p.ensure_multiple_of}"
+
+    # -- running -----------------------------------------------------------------------------------------------
+
+    def __call__(self, image: np.ndarray, intrinsics: Intrinsics | None = None) -> np.ndarray:
+        """Depth of one ``(H, W, 3) uint8`` RGB image -> ``(H, W) float32`` metres (``intrinsics`` unused)."""
+        return self.estimate_batch([image], intrinsics)[0]
+
+    def estimate_batch(
+        self, images: Sequence[np.ndarray], intrinsics: Intrinsics | Sequence[Intrinsics] | None = None
+    ) -> list[np.ndarray]:
+        """Depth of several images, run ``batch_size`` at a time (images of one size share a batch).
+
+        Args:
+            images: ``(H, W, 3) uint8`` RGB arrays; sizes may differ.
+            intrinsics: one camera for all, one per image, or ``None``; accepted for the protocol, not used (the
+                networks take no camera).
+
+        Returns:
+            one ``(H, W) float32`` depth map in metres per image, in order.
+        """
+        images = list(images)
+        if intrinsics is not None and not isinstance(intrinsics, Intrinsics) and len(intrinsics) != len(images):
+            raise ValueError(f"{self.name}: got {len(images)} images but {len(intrinsics)} intrinsics")
+        for i, im in enumerate(images):
+            if not (isinstance(im, np.ndarray) and im.ndim == 3 and im.shape[2] == 3 and im.dtype == np.uint8):
+                got = f"{im.dtype} shape {im.shape}" if isinstance(im, np.ndarray) else type(im).__name__
+                raise ValueError(f"{self.name}: image {i}: expected an (H, W, 3) uint8 RGB array, got {got}")
+        by_shape: dict[tuple[int, int], list[int]] = {}
+        for i, im in enumerate(images):
+            by_shape.setdefault(im.shape[:2], []).append(i)
+        out: list[np.ndarray | None] = [None] * len(images)
+        for shape, idx in by_shape.items():
+            for start in range(0, len(idx), self.batch_size):
+                chunk = idx[start : start + self.batch_size]
+                for i, depth in zip(chunk, self._run([images[i] for i in chunk], shape), strict=True):
+                    out[i] = check_depth_output(depth, images[i].shape, self.name)
+        return out  # type: ignore[return-value]
+
+    def preprocess(self, images: Sequence[np.ndarray]) -> tuple[torch.Tensor, _Axis, _Axis]:
+        """Same-sized ``(H, W, 3) uint8`` images -> the network input ``(B, 3, h, w) float32`` on the device and
+        the maps of the image pixel centres into it (y, x)."""
+        tensors, ay, ax = [], None, None
+        for im in images:
+            t = torch.from_numpy(np.ascontiguousarray(im)).to(self.device).permute(2, 0, 1).contiguous()
+            x, ay, ax = self.preprocessing(t)
+            tensors.append(x)
+        return torch.stack(tensors), ay, ax
+
+    @torch.inference_mode()
+    def _run(self, images: list[np.ndarray], shape: tuple[int, int]) -> list[np.ndarray]:
+        x, ay, ax = self.preprocess(images)
+        x = x.to(self.dtype)
+        pred = self.model(pixel_values=x).predicted_depth.float()
+        if self.flip_average:
+            # the average with the prediction on the mirrored image (ZoeDepth's reference inference does this)
+            flipped = self.model(pixel_values=torch.flip(x, dims=[-1])).predicted_depth.float()
+            pred = (pred + torch.flip(flipped, dims=[-1])) / 2
+        if pred.ndim == 4:
+            pred = pred[:, 0]
+        if not torch.isfinite(pred).all():
+            raise RuntimeError(
+                f"{self.name}: the network produced non-finite depth ({self.dtype}, {self.device}); "
+                "with float16 this is usually an overflow: try dtype='bfloat16' or 'float32'"
+            )
+        depth = _sample_back(pred, tuple(x.shape[-2:]), ay, ax, shape)
+        return list(depth.cpu().numpy())
+
+
+def _size_choice(size: str | None, sizes: Mapping[str, int], what: str) -> str:
+    if size is None:
+        raise ValueError(
+            f"{what}: size must be chosen explicitly: one of {', '.join(sizes)} (the paper's numbers use 'large')"
+        )
+    if size not in sizes:
+        raise ValueError(f"{what}: size={size!r}; expected one of {', '.join(sizes)}")
+    return size
+
+
+def _check_dinov2_backbone(config: Any, size: str, sizes: Mapping[str, int], config_file: Path, what: str) -> Any:
+    bb = getattr(config, "backbone_config", None)
+    if bb is None or getattr(bb, "model_type", None) != "dinov2":
+        kind = getattr(bb, "model_type", None) if bb is not None else "no"
+        raise ValueError(f"{what}: {config_file} has a {kind!r} backbone; expected a DINOv2 backbone (backbone_config)")
+    if bb.hidden_size != sizes[size]:
+        actual = {v: k for k, v in sizes.items()}.get(bb.hidden_size, "unknown")
+        raise ValueError(
+            f"{what}: size={size!r} expects a DINOv2 hidden size of {sizes[size]}, but {config_file} has "
+            f"hidden_size {bb.hidden_size} ({actual}); pass size={actual!r} or the {size} model"
+            if actual != "unknown"
+            else f"{what}: size={size!r} expects a DINOv2 hidden size of {sizes[size]}, but {config_file} has "
+            f"hidden_size {bb.hidden_size}"
+        )
+    return bb
+
+
+def _tag(model: str | os.PathLike[str] | None, options: Sequence[str]) -> str:
+    """The first of ``options`` that the model's id or folder name mentions ("nyu", "kitti", ...), or ""."""
+    text = Path(os.fspath(model)).name.lower() if model is not None else ""
+    return next((o for o in options if o in re.split(r"[^a-z0-9]+", text)), "")
+
+
+class Dinov2DptEstimator(_TransformersDepth):
+    """The paper's depth: a DINOv2 ViT backbone + DPT head trained on NYU Depth v2 (``DPTForDepthEstimation``).
+
+    Args:
+        size: the ViT: ``small``, ``base``, ``large`` (the paper's) or ``giant`` (hidden size 384 / 768 / 1024 /
+            1536); required, and checked against the loaded config.
+        model: a folder with ``config.json`` + ``model.safetensors`` (+ ``preprocessor_config.json``), or a hub id
+            in the offline cache; default ``facebook/dpt-dinov2-<size>-nyu``.
+        device: ``cpu`` (default), ``cuda``, ``cuda:<i>``.
+        dtype: ``float32`` (default), ``bfloat16``, or ``float16`` (CUDA only).
+        batch_size: images per forward pass.
+        flip_average: average with the prediction on the mirrored image (twice the compute).
+        cache_dir: the hub cache to look hub ids up in (default: see :func:`hub_cache_dir`).
+        revision: the cached branch, tag or commit of a hub id.
+
+    The published preprocessing (used when the folder has no ``preprocessor_config.json``): no resize, ImageNet
+    mean / std on 0..255 values, centre zero padding to a multiple of 14; the prediction is mapped back onto the
+    image's pixels. ``name`` is e.g. ``dinov2-dpt-large-nyu``.
+    """
+
+    backend = "dinov2-dpt"
+    model_type = "dpt"
+    model_class = "DPTForDepthEstimation"
+    preprocessor_style = "dpt"
+    expected = "a DPT depth model with a DINOv2 backbone (facebook/dpt-dinov2-<size>-nyu)"
+    preprocessor_defaults: ClassVar[Mapping[str, Any]] = MappingProxyType(
+        {
+            "do_resize": False,
+            "size": {"height": 384, "width": 384},
+            "keep_aspect_ratio": False,
+            "ensure_multiple_of": 1,
+            "resample": 3,
+            "do_rescale": False,
+            "rescale_factor": 1 / 255,
+            "do_normalize": True,
+            "image_mean": (123.675, 116.28, 103.53),
+            "image_std": (58.395, 57.12, 57.375),
+            "do_pad": True,
+            "size_divisor": 14,
+        }
+    )
+
+    def __init__(
+        self,
+        size: str | None = None,
+        *,
+        model: str | os.PathLike[str] | None = None,
+        device: str | torch.device = "cpu",
+        dtype: str | torch.dtype = "float32",
+        batch_size: int = 4,
+        flip_average: bool = False,
+        cache_dir: str | os.PathLike[str] | None = None,
+        revision: str = "main",
+    ) -> None:
+        self.size = _size_choice(size, DINOV2_HIDDEN_SIZES, self.backend)
+        self._model_arg = model if model is not None else f"facebook/dpt-dinov2-{self.size}-nyu"
+        super().__init__(
+            self._model_arg,
+            device=device,
+            dtype=dtype,
+            batch_size=batch_size,
+            flip_average=flip_average,
+            cache_dir=cache_dir,
+            revision=revision,
+        )
+
+    def _check_config(self, config: Any, config_file: Path) -> dict[str, Any]:
+        if getattr(config, "is_hybrid", False):
+            raise ValueError(
+                f"{self.backend}: {config_file} is a DPT-hybrid (ViT-hybrid) model; expected {self.expected}"
+            )
+        bb = _check_dinov2_backbone(config, self.size, DINOV2_HIDDEN_SIZES, config_file, self.backend)
+        trained_on = _tag(self._model_arg, ("nyu", "kitti"))
+        return {
+            "name": "-".join(p for p in ("dinov2-dpt", self.size, trained_on) if p),
+            "size": self.size,
+            "hidden_size": bb.hidden_size,
+            "patch_size": bb.patch_size,
+            "trained_on": trained_on or "unknown (the model id names neither nyu nor kitti)",
+        }
+
+
+class DepthAnythingMetricEstimator(_TransformersDepth):
+    """Depth Anything V2 with a metric head (``DepthAnythingForDepthEstimation``, ``depth_estimation_type``
+    ``"metric"``: ``max_depth * sigmoid``, 20 m for the indoor models).
+
+    Args:
+        size: ``small``, ``base`` or ``large`` (DINOv2 hidden size 384 / 768 / 1024); required, checked against
+            the loaded config.
+        model: a folder or cached hub id; default ``depth-anything/Depth-Anything-V2-Metric-Indoor-<Size>-hf``.
+        device, dtype, batch_size, flip_average, cache_dir, revision: as :class:`Dinov2DptEstimator`.
+
+    The published preprocessing: resize to 518 keeping the aspect ratio (sides multiples of 14, bicubic,
+    antialiased), ImageNet mean / std. A relative-depth Depth Anything (no metric scale) is refused.
+    """
+
+    backend = "depth-anything-metric"
+    model_type = "depth_anything"
+    model_class = "DepthAnythingForDepthEstimation"
+    preprocessor_style = "dpt"
+    expected = "a metric Depth Anything model (depth-anything/Depth-Anything-V2-Metric-Indoor-<Size>-hf)"
+    sizes: ClassVar[Mapping[str, int]] = MappingProxyType({"small": 384, "base": 768, "large": 1024})
+    preprocessor_defaults: ClassVar[Mapping[str, Any]] = MappingProxyType(
+        {
+            "do_resize": True,
+            "size": {"height": 518, "width": 518},
+            "keep_aspect_ratio": True,
+            "ensure_multiple_of": 14,
+            "resample": 3,
+            "do_rescale": True,
+            "rescale_factor": 1 / 255,
+            "do_normalize": True,
+            "image_mean": (0.485, 0.456, 0.406),
+            "image_std": (0.229, 0.224, 0.225),
+            "do_pad": False,
+            "size_divisor": None,
+        }
+    )
+
+    def __init__(
+        self,
+        size: str | None = None,
+        *,
+        model: str | os.PathLike[str] | None = None,
+        device: str | torch.device = "cpu",
+        dtype: str | torch.dtype = "float32",
+        batch_size: int = 4,
+        flip_average: bool = False,
+        cache_dir: str | os.PathLike[str] | None = None,
+        revision: str = "main",
+    ) -> None:
+        self.size = _size_choice(size, self.sizes, self.backend)
+        self._model_arg = (
+            model if model is not None else f"depth-anything/Depth-Anything-V2-Metric-Indoor-{self.size.title()}-hf"
+        )
+        super().__init__(
+            self._model_arg,
+            device=device,
+            dtype=dtype,
+            batch_size=batch_size,
+            flip_average=flip_average,
+            cache_dir=cache_dir,
+            revision=revision,
+        )
+
+    def _check_config(self, config: Any, config_file: Path) -> dict[str, Any]:
+        if config.depth_estimation_type != "metric":
+            raise ValueError(
+                f"{self.backend}: {config_file} is a {config.depth_estimation_type!r} Depth Anything (depth up to an "
+                "unknown scale); expected depth_estimation_type 'metric' (Depth-Anything-V2-Metric-*)"
+            )
+        bb = _check_dinov2_backbone(config, self.size, self.sizes, config_file, self.backend)
+        scene = _tag(self._model_arg, ("indoor", "outdoor"))
+        return {
+            "name": "-".join(p for p in ("depth-anything-metric", scene, self.size) if p),
+            "size": self.size,
+            "hidden_size": bb.hidden_size,
+            "patch_size": config.patch_size,
+            "max_depth": float(config.max_depth),
+        }
+
+
+class ZoeDepthEstimator(_TransformersDepth):
+    """ZoeDepth (``ZoeDepthForDepthEstimation``: a BEiT backbone, DPT neck and metric bins).
+
+    Args:
+        model: a folder or cached hub id; default ``Intel/zoedepth-nyu`` (also ``Intel/zoedepth-nyu-kitti``,
+            ``Intel/zoedepth-kitti``).
+        device, dtype, batch_size, flip_average, cache_dir, revision: as :class:`Dinov2DptEstimator`
+            (ZoeDepth's own evaluation averages with the mirrored image: ``flip_average=True``).
+
+    The published preprocessing: reflect padding of ``int(sqrt(side / 2) * 3)`` pixels, resize to 384x512 keeping
+    the aspect ratio (multiples of 32, bilinear), mean / std 0.5; the padding is removed from the prediction.
+    """
+
+    backend = "zoedepth"
+    model_type = "zoedepth"
+    model_class = "ZoeDepthForDepthEstimation"
+    preprocessor_style = "zoedepth"
+    expected = "a ZoeDepth model (Intel/zoedepth-nyu)"
+    preprocessor_defaults: ClassVar[Mapping[str, Any]] = MappingProxyType(
+        {
+            "do_resize": True,
+            "size": {"height": 384, "width": 512},
+            "keep_aspect_ratio": True,
+            "ensure_multiple_of": 32,
+            "resample": 2,
+            "do_rescale": True,
+            "rescale_factor": 1 / 255,
+            "do_normalize": True,
+            "image_mean": (0.5, 0.5, 0.5),
+            "image_std": (0.5, 0.5, 0.5),
+            "do_pad": True,
+            "size_divisor": None,
+        }
+    )
+
+    def __init__(
+        self,
+        *,
+        model: str | os.PathLike[str] = "Intel/zoedepth-nyu",
+        device: str | torch.device = "cpu",
+        dtype: str | torch.dtype = "float32",
+        batch_size: int = 4,
+        flip_average: bool = False,
+        cache_dir: str | os.PathLike[str] | None = None,
+        revision: str = "main",
+    ) -> None:
+        super().__init__(
+            model,
+            device=device,
+            dtype=dtype,
+            batch_size=batch_size,
+            flip_average=flip_average,
+            cache_dir=cache_dir,
+            revision=revision,
+        )
+
+    def _check_config(self, config: Any, config_file: Path) -> dict[str, Any]:
+        bins = [dict(b) for b in config.bin_configurations]
+        names = [str(b["name"]) for b in bins if b.get("name")]
+        bb = config.backbone_config
+        return {
+            "name": "-".join(["zoedepth", *names]),
+            "backbone": getattr(bb, "model_type", None),
+            "hidden_size": getattr(bb, "hidden_size", None),
+            "patch_size": int(getattr(bb, "patch_size", 1) or 1),
+            "bin_configurations": tuple(MappingProxyType(b) for b in bins),
+        }
