@@ -103,6 +103,15 @@ _BACKENDS: tuple[Backend, ...] = (
         False,
         "DPDN-style `segmentation_results/<name>/results_*.pkl`; option `directory` (required)",
     ),
+    Backend(
+        "mask-files",
+        "masks",
+        "monodiff9d.perception.segment_files:MaskFiles",
+        False,
+        "your masks next to each image: `<frame>_instances.png` (instance ids, 0/255 background) or "
+        "`<frame>_mask_<k>.png` (one binary PNG per object), with `<frame>_categories.json` or `.txt` "
+        "(id or k -> category)",
+    ),
 )
 
 #: name -> backend, per kind.
