@@ -104,6 +104,17 @@ _BACKENDS: tuple[Backend, ...] = (
         "DPDN-style `segmentation_results/<name>/results_*.pkl`; option `directory` (required)",
     ),
     Backend(
+        "maskrcnn",
+        "masks",
+        "monodiff9d.perception.segment_maskrcnn:MaskRCNNSegmenter",
+        True,
+        "a torchvision Mask R-CNN R50-FPN state_dict (.pth), option `weights` (required): NOCS classes (7 outputs, "
+        "yours) or torchvision's COCO weights `maskrcnn_resnet50_fpn_coco-bf2d0c1e.pth` / "
+        "`maskrcnn_resnet50_fpn_v2_coco-73cbd019.pth` (e.g. in ~/.cache/torch/hub/checkpoints), COCO bottle, "
+        "bowl, cup -> mug, laptop: camera and can have no COCO class and are never detected",
+        "the paper's masks come from the NOCS Mask R-CNN; see nocs-results",
+    ),
+    Backend(
         "mask-files",
         "masks",
         "monodiff9d.perception.segment_files:MaskFiles",
