@@ -135,6 +135,26 @@ _BACKENDS: tuple[Backend, ...] = (
         "Options `model` (default `Intel/zoedepth-nyu`), `device`, `dtype`, `batch_size`, `flip_average`, "
         "`cache_dir`, `revision`",
     ),
+    Backend(
+        "maskrcnn",
+        "masks",
+        "monodiff9d.perception.segment_maskrcnn:MaskRCNNSegmenter",
+        True,
+        "a torchvision Mask R-CNN R50-FPN state_dict (.pth), option `weights` (required): NOCS classes (7 outputs, "
+        "yours) or torchvision's COCO weights `maskrcnn_resnet50_fpn_coco-bf2d0c1e.pth` / "
+        "`maskrcnn_resnet50_fpn_v2_coco-73cbd019.pth` (e.g. in ~/.cache/torch/hub/checkpoints), COCO bottle, "
+        "bowl, cup -> mug, laptop: camera and can have no COCO class and are never detected",
+        "the paper's masks come from the NOCS Mask R-CNN; see nocs-results",
+    ),
+    Backend(
+        "mask-files",
+        "masks",
+        "monodiff9d.perception.segment_files:MaskFiles",
+        False,
+        "your masks next to each image: `<frame>_instances.png` (instance ids, 0/255 background) or "
+        "`<frame>_mask_<k>.png` (one binary PNG per object), with `<frame>_categories.json` or `.txt` "
+        "(id or k -> category)",
+    ),
 )
 
 #: name -> backend, per kind.
