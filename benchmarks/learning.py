@@ -79,10 +79,10 @@ CONFIGS: dict[str, tuple[dict, dict, str]] = {
         {"preset": "x0"},
         "x0 preset, 3000 steps (one LR triangle of 1500 up, 1500 down)",
     ),
-    "x0-long-wide-data": (
-        {"_steps": 3000, "_lr_step": 1500, "_data": (200, 1)},
+    "x0-wide-data": (
+        {"_data": (200, 1)},
         {"preset": "x0"},
-        "x0 preset, 3000 steps, a train split of 200 scenes x 1 frame (more object instances)",
+        "x0 preset, a train split of 200 scenes x 1 frame (as many frames, more object instances)",
     ),
     "x0-lite0": (
         {"rgb_backbone": "efficientnet_lite0", "_init": "imagenet"},

@@ -130,6 +130,32 @@ def test_validation_uses_the_mask_rcnn_masks_for_real275_test(official_root, mon
     assert gt.dataset.masks.name == "gt"
 
 
+def test_perception_backends_by_name_in_the_config(official_root, monkeypatch):
+    """data.depth / data.val_masks take the registry's names, with their options, through the same loaders."""
+    import dataclasses
+
+    from monodiff9d.data.sources import MrcnnMasks
+    from monodiff9d.training.trainer import depth_source
+
+    monkeypatch.setenv("MONODIFF9D_DATA", str(official_root))
+    data = load_config(PAPER_YAML, {"data.val_masks": "nocs-results", "data.val_masks_options": {"min_score": 0.98}})
+    loader = build_validation_loader(data.data)
+    assert isinstance(loader.dataset.masks, MrcnnMasks) and loader.dataset.masks.min_score == 0.98
+    (fb,) = list(loader)
+    assert min(d.score for d in fb.frames[0].detections) >= 0.98
+    by_name = dataclasses.replace(data.data, depth="precomputed", depth_options={"suffix": "_dinov2_depth.npy"})
+    a, b = depth_source(data.data), depth_source(by_name)
+    assert isinstance(a, DepthFile) and isinstance(b, DepthFile) and a.suffix == b.suffix == "dinov2_depth.npy"
+    with pytest.raises(ValueError, match=r"data\.depth: .*a depth backend \(.*dinov2-dpt.*\), got 'dinov3'"):
+        DataConfig(depth="dinov3")
+    with pytest.raises(ValueError, match=r"data\.val_masks: .*a mask backend \(.*maskrcnn.*\), got 'yolo'"):
+        DataConfig(val_masks="yolo")
+    with pytest.raises(ValueError, match=r"data\.depth_options: 'sensor' takes no options"):
+        DataConfig(depth="sensor", depth_options={"model": "x"})
+    with pytest.raises(ValueError, match=r"depth backend 'precomputed': .*its options are \['suffix'\]"):
+        depth_source(dataclasses.replace(data.data, depth="precomputed", depth_options={"model": "x"}))
+
+
 def test_depth_suffix_with_or_without_underscore(official_root):
     from monodiff9d.data.nocs import nocs_frames
 

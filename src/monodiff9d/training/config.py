@@ -27,6 +27,7 @@ from monodiff9d.data.frames import DATA_ENV
 from monodiff9d.diffusion.config import DiffusionConfig
 from monodiff9d.diffusion.config import preset as diffusion_preset
 from monodiff9d.model.config import ModelConfig
+from monodiff9d.perception.registry import DEPTH_BACKENDS, MASK_BACKENDS
 
 
 @dataclass(frozen=True)
@@ -76,15 +77,20 @@ class DataConfig:
     ``batch_sizes`` gives the objects per batch drawn from each source present, in the order
     (synthetic, real); the official recipe is 24 + 24.
 
-    ``depth``: ``'sensor'`` or the name of the precomputed depth files next to each image,
-    ``'dinov2_depth.npy'`` for ``<frame>_dinov2_depth.npy`` (a leading underscore is accepted).
+    ``depth``: ``'sensor'``, the name of the precomputed depth files next to each image
+    (``'dinov2_depth.npy'`` for ``<frame>_dinov2_depth.npy``; a leading underscore is accepted), or
+    any depth backend of :mod:`monodiff9d.perception.registry` (``precomputed``, ``dinov2-dpt``,
+    ``simulated-lvm``, ...) with its options in ``depth_options`` (e.g. ``{model: PATH, size: large}``).
+    An estimator runs in every DataLoader worker process (each loads its own copy of the model).
 
     Validation scores ``val_frames`` frames of the split (None: all), a seeded, spread-out subset
     (one frame drawn from each of ``val_frames`` equal stretches of the list, so every part of the
     split is represented). ``val_masks``: ``'gt'`` (ground-truth masks), ``'mrcnn'`` (the NOCS Mask
     R-CNN results, ``<root>/mrcnn_results/...``), ``'segmentation'`` (results pickles in
-    ``val_masks_dir``), or ``'auto'``: Mask R-CNN for REAL275 test and CAMERA25 val (the published
-    protocol), ground truth otherwise (the generated scenes have no detections).
+    ``val_masks_dir``), ``'auto'``: Mask R-CNN for REAL275 test and CAMERA25 val (the published
+    protocol), ground truth otherwise (the generated scenes have no detections); or any mask backend
+    of :mod:`monodiff9d.perception.registry` (``maskrcnn``, ``mask-files``, ...) with its options in
+    ``val_masks_options``. Training always uses the ground-truth masks (the targets need them).
     """
 
     synthetic_root: str | None = None
@@ -94,7 +100,8 @@ class DataConfig:
     real_dataset: str | None = "Real"  # None: no real source
     real_split: str = "train"
     batch_sizes: tuple[int, ...] = (24, 24)
-    depth: str = "sensor"  # 'sensor' or the suffix of precomputed depth files, e.g. '_dinov2_depth.npy'
+    depth: str = "sensor"  # 'sensor', a precomputed file suffix ('dinov2_depth.npy') or a depth backend name
+    depth_options: dict[str, Any] = field(default_factory=dict)
     augment: str = "official"  # 'official', 'consistent' (see monodiff9d.data.augment) or 'none'
     num_workers: int = 2
     val_root: str | None = None
@@ -103,6 +110,7 @@ class DataConfig:
     val_frames: int | None = 50  # None: every validation frame
     val_masks: str = "auto"
     val_masks_dir: str | None = None
+    val_masks_options: dict[str, Any] = field(default_factory=dict)
     val_seed: int = 0
     batches_per_epoch: int | None = None
     #: Decoded training frames kept in memory per process (each DataLoader worker has its own), in
@@ -120,13 +128,29 @@ class DataConfig:
             raise ValueError(f"data.num_workers: expected >= 0, got {self.num_workers}")
         if not isinstance(self.frame_cache_mb, int) or isinstance(self.frame_cache_mb, bool) or self.frame_cache_mb < 0:
             raise ValueError(f"data.frame_cache_mb: expected a whole number of MiB >= 0, got {self.frame_cache_mb!r}")
-        if self.depth != "sensor" and not str(self.depth).endswith(".npy"):
+        for name in ("depth_options", "val_masks_options"):
+            value = getattr(self, name)
+            if not isinstance(value, Mapping) or not all(isinstance(k, str) for k in value):
+                raise ValueError(f"data.{name}: expected a mapping of option names to values, got {value!r}")
+            object.__setattr__(self, name, dict(value))
+        depth = str(self.depth)
+        if depth != "sensor" and not depth.endswith(".npy") and depth not in DEPTH_BACKENDS:
             raise ValueError(
-                f"data.depth: expected 'sensor' or the name of precomputed .npy depth files such as "
-                f"'dinov2_depth.npy', got {self.depth!r}"
+                f"data.depth: expected 'sensor', the name of precomputed .npy depth files such as "
+                f"'dinov2_depth.npy', or a depth backend ({', '.join(sorted(DEPTH_BACKENDS))}), got {self.depth!r}"
             )
-        if self.val_masks not in VAL_MASKS:
-            raise ValueError(f"data.val_masks: expected one of {list(VAL_MASKS)}, got {self.val_masks!r}")
+        if self.depth_options and (depth == "sensor" or depth.endswith(".npy")):
+            raise ValueError(f"data.depth_options: {self.depth!r} takes no options, got {self.depth_options}")
+        if self.val_masks not in VAL_MASKS and self.val_masks not in MASK_BACKENDS:
+            raise ValueError(
+                f"data.val_masks: expected one of {list(VAL_MASKS)} or a mask backend "
+                f"({', '.join(sorted(MASK_BACKENDS))}), got {self.val_masks!r}"
+            )
+        if self.val_masks_options and self.val_masks in VAL_MASKS:
+            raise ValueError(
+                f"data.val_masks_options: {self.val_masks!r} takes no options (use a backend name), "
+                f"got {self.val_masks_options}"
+            )
         if self.val_masks == "segmentation" and self.val_masks_dir is None:
             raise ValueError("data.val_masks: 'segmentation' needs data.val_masks_dir (the results folder)")
         if self.val_frames is not None and self.val_frames < 1:

@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from monodiff9d import perception
 from monodiff9d.data.augment import AugmentConfig
 from monodiff9d.data.batch import ObjectBatch
 from monodiff9d.data.frames import DATA_ENV
@@ -38,7 +39,14 @@ from monodiff9d.data.loaders import (
     worker_init_fn,
 )
 from monodiff9d.data.nocs import nocs_frames, split_model_extents
-from monodiff9d.data.sources import DepthFile, GroundTruthMasks, MrcnnMasks, SegmentationMasks, SensorDepth
+from monodiff9d.data.sources import (
+    DepthFile,
+    DepthSource,
+    GroundTruthMasks,
+    MrcnnMasks,
+    SegmentationMasks,
+    SensorDepth,
+)
 from monodiff9d.diffusion.loss import noise_loss, training_targets
 from monodiff9d.diffusion.schedule import make_train_scheduler
 from monodiff9d.evaluation.metrics import EvaluationResult
@@ -86,8 +94,13 @@ class StepLog:
     samples_per_s: float
 
 
-def _depth_source(spec: str):
-    return SensorDepth() if spec == "sensor" else DepthFile(spec)
+def depth_source(cfg: DataConfig) -> DepthSource:
+    """The depth source ``cfg.depth`` names (see :class:`DataConfig`)."""
+    if cfg.depth == "sensor":
+        return SensorDepth()
+    if cfg.depth.endswith(".npy"):
+        return DepthFile(cfg.depth)
+    return perception.depth_source(cfg.depth, **cfg.depth_options)
 
 
 def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDataset], list[int]]:
@@ -98,7 +111,7 @@ def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDa
     """
     cfg = cfg.resolved()
     augment = None if cfg.augment == "none" else AugmentConfig(mode=cfg.augment)
-    depth = _depth_source(cfg.depth)
+    depth = depth_source(cfg)
     sources = []
     for offset, (root, dataset, split) in enumerate(
         [
@@ -148,7 +161,9 @@ def validation_mask_source(cfg: DataConfig, model_extents: dict[str, np.ndarray]
         return GroundTruthMasks(model_extents)
     if kind == "mrcnn":
         return MrcnnMasks()
-    return SegmentationMasks(cfg.val_masks_dir)
+    if kind == "segmentation":
+        return SegmentationMasks(cfg.val_masks_dir)
+    return perception.mask_source(kind, **cfg.val_masks_options)
 
 
 def build_validation_loader(cfg: DataConfig, num_workers: int = 0):
@@ -161,7 +176,7 @@ def build_validation_loader(cfg: DataConfig, num_workers: int = 0):
     frames = [frames[i] for i in spread_subset(len(frames), cfg.val_frames, cfg.val_seed)]
     extents = split_model_extents(cfg.val_root, cfg.val_dataset, cfg.val_split, missing_ok=True)
     masks = validation_mask_source(cfg, extents)
-    ds = TestDataset(frames, masks, _depth_source(cfg.depth), seed=cfg.val_seed, model_extents=extents)
+    ds = TestDataset(frames, masks, depth_source(cfg), seed=cfg.val_seed, model_extents=extents)
     return make_test_loader(ds, frames_per_batch=4, num_workers=num_workers)
 
 
