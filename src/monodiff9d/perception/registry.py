@@ -103,6 +103,15 @@ _BACKENDS: tuple[Backend, ...] = (
         False,
         "DPDN-style `segmentation_results/<name>/results_*.pkl`; option `directory` (required)",
     ),
+    Backend(
+        "simulated-lvm",
+        "depth",
+        "monodiff9d.perception.depth_simulated:SimulatedLVMDepth",
+        False,
+        "none: a BENCHMARK TOOL, not a model: the sensor depth corrupted like a monocular estimate "
+        "(global scale, low-frequency warp, blurred edges, dropped thin parts); options: SimulatedLVMConfig fields",
+        "stands in for the DINOv2 depth (10-20 cm object-point error, Fig. 1) on synthetic data",
+    ),
 )
 
 #: name -> backend, per kind.
