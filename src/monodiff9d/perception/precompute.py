@@ -1,0 +1,474 @@
+"""Precompute a depth backend's maps for every frame of a dataset: ``<frame>_<suffix>`` next to each image.
+
+The paper trains and tests on DINOv2 depth precomputed for ~276K images (CAMERA25 + REAL275). This runs
+any registered depth backend (:func:`monodiff9d.perception.depth_source`: an image-only estimator, or a
+dataset source such as ``simulated-lvm``) over the frames of NOCS-layout splits and writes one
+``(H, W) float32`` ``.npy`` of metres per image, the file :class:`~monodiff9d.data.sources.DepthFile`
+(``data.depth: <suffix>``) reads.
+
+* Atomic: each file is written under a temporary name and renamed (:func:`monodiff9d.data.io.atomic_open`);
+  an interruption (Ctrl-C, an exception) leaves no half-written file. A process killed outright may leave a
+  hidden ``.<name>.*.tmp`` beside the image, never a wrong ``<name>``.
+* Resumable: frames whose file exists and is a complete ``.npy`` of a 2-D numeric array are skipped
+  (``verify="header"`` checks the header and the file size, ``"full"`` loads the array); anything else
+  (truncated, corrupt) is redone. ``overwrite=True`` redoes everything.
+* Shardable: shard ``(i, n)`` takes frames ``i, i + n, ...`` of the list; under ``torchrun`` (``RANK`` and
+  ``WORLD_SIZE`` set) each rank takes its share when no shard is given (:func:`env_shard`).
+* Batched: an image-only estimator with ``estimate_batch(images, intrinsics) -> depths`` (lists of
+  ``(H, W, 3) uint8`` images and their :class:`~monodiff9d.geometry.camera.Intrinsics`; ``depths`` a
+  sequence or ``(B, H, W)`` array), reached through :class:`~monodiff9d.perception.sources.EstimatorDepth`'s
+  ``.estimator``, or a dataset source with ``estimate_batch(refs, images, intrinsics)``, gets ``batch_size``
+  frames per call. A batch that raises is retried frame by frame, so one bad image fails alone.
+* A failing frame (unreadable image, wrong output shape, ...) is counted and reported, the run goes on
+  (``max_failures`` stops it); Ctrl-C is never swallowed.
+
+Library code prints nothing: ``on_progress(n)`` is called as frames finish (the CLI passes tqdm's
+``update``); :class:`PrecomputeSummary` reports what was done.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from monodiff9d.data.frames import FrameRef, resolve_root
+from monodiff9d.data.io import atomic_open, atomic_write_text, read_depth_array, read_json
+from monodiff9d.data.nocs import NOCS_SPLITS, NocsFrameRef, dataset_folder, discover_frames, list_path, nocs_frames
+from monodiff9d.data.sources import DINOV2_DEPTH, DepthFile, DepthSource
+from monodiff9d.perception.base import check_depth_output
+
+__all__ = [
+    "DATASETS",
+    "PrecomputeSummary",
+    "available_splits",
+    "default_suffix",
+    "default_summary_path",
+    "env_shard",
+    "output_complete",
+    "parse_shard",
+    "parse_split",
+    "precompute",
+    "precompute_depth",
+    "split_frames",
+]
+
+DATASETS: tuple[str, ...] = ("CAMERA", "Real", "synthetic")
+Verify = Literal["header", "full"]
+_KEEP_FAILURES = 20  # failures listed in the summary (all are counted)
+_DEFAULT_SUFFIXES = {"dinov2-dpt": DINOV2_DEPTH, "simulated-lvm": "simulated_lvm_depth.npy"}
+
+
+def default_suffix(estimator: str) -> str:
+    """The file suffix of an estimator's maps: ``dinov2_depth.npy`` for ``dinov2-dpt`` (what the official
+    code reads), ``simulated_lvm_depth.npy`` for ``simulated-lvm``, else ``<name>_depth.npy`` (``-`` -> ``_``)."""
+    if estimator in _DEFAULT_SUFFIXES:
+        return _DEFAULT_SUFFIXES[estimator]
+    return f"{estimator.replace('-', '_').replace('/', '_')}_depth.npy"
+
+
+def parse_split(text: str | tuple[str, str]) -> tuple[str, str]:
+    """``'Real/test'`` -> ``('Real', 'test')``; the dataset is CAMERA, Real or synthetic."""
+    parts = list(text) if isinstance(text, tuple) else str(text).strip("/").split("/")
+    if len(parts) != 2 or not all(parts) or parts[0] not in DATASETS:
+        raise ValueError(
+            f"split {text!r}: expected DATASET/SPLIT with DATASET one of {', '.join(DATASETS)} "
+            "(e.g. Real/test, CAMERA/train, synthetic/val)"
+        )
+    return parts[0], parts[1]
+
+
+def parse_shard(text: str) -> tuple[int, int]:
+    """``'i/n'`` -> ``(i, n)`` with ``0 <= i < n``."""
+    try:
+        i, n = (int(v) for v in str(text).split("/"))
+    except ValueError:
+        raise ValueError(f"shard {text!r}: expected i/n, e.g. 0/4 (frames i, i + n, ...)") from None
+    if not (n >= 1 and 0 <= i < n):
+        raise ValueError(f"shard {text!r}: expected i/n with 0 <= i < n, e.g. 0/{max(n, 2)}")
+    return i, n
+
+
+def env_shard(environ: Mapping[str, str] | None = None) -> tuple[int, int] | None:
+    """``(RANK, WORLD_SIZE)`` from a ``torchrun`` environment, or None when they are not set."""
+    env = os.environ if environ is None else environ
+    if "RANK" not in env or "WORLD_SIZE" not in env:
+        return None
+    text = f"{env['RANK']}/{env['WORLD_SIZE']}"
+    try:
+        return parse_shard(text)
+    except ValueError:
+        raise ValueError(f"RANK/WORLD_SIZE environment: expected 0 <= RANK < WORLD_SIZE, got {text}") from None
+
+
+def _synthetic_splits(root: Path) -> set[str]:
+    path = root / "dataset.json"
+    if not path.is_file():
+        return set()
+    try:
+        meta = read_json(path, "the synthetic generator's dataset.json")
+        return set(meta.get("splits", {})) if isinstance(meta, dict) else set()
+    except ValueError:
+        return set()
+
+
+def available_splits(root: str | os.PathLike[str] | None) -> list[tuple[str, str]]:
+    """The NOCS-layout splits present under ``root`` (a split list or ``*_color.png`` frames); the CAMERA
+    splits of a synthetic root (``dataset.json`` names them) are given as ``synthetic``."""
+    root = resolve_root(root)
+    synthetic = _synthetic_splits(root)
+    out = []
+    for folder, split in NOCS_SPLITS:
+        if list_path(root, folder, split).is_file() or discover_frames(root, folder, split):
+            out.append(("synthetic" if folder == "CAMERA" and split in synthetic else folder, split))
+    return out
+
+
+def split_frames(
+    root: str | os.PathLike[str] | None, splits: Iterable[str | tuple[str, str]] | None = None
+) -> list[NocsFrameRef]:
+    """The frames of ``splits`` (default: :func:`available_splits`), split after split, in list order.
+
+    Raises:
+        NotADirectoryError: no such root.
+        ValueError: a malformed split, or no split found under the root.
+        FileNotFoundError: a split with neither a split list nor frames.
+    """
+    root = resolve_root(root)
+    pairs = [parse_split(s) for s in splits] if splits is not None else available_splits(root)
+    if not pairs:
+        raise ValueError(
+            f"{root}: no NOCS-layout split found (expected CAMERA/<split>_list.txt, Real/<split>_list.txt or "
+            "their <split>/<scene>/<frame>_color.png); name the splits to precompute"
+        )
+    frames: list[NocsFrameRef] = []
+    for dataset, split in pairs:
+        try:
+            frames += nocs_frames(root, dataset, split, discover=True)
+        except FileNotFoundError:
+            found = ", ".join(f"{d}/{s}" for d, s in available_splits(root)) or "none"
+            folder = dataset_folder(root, dataset)
+            raise FileNotFoundError(
+                f"split {dataset}/{split}: no {folder}/{split}_list.txt and no "
+                f"{folder}/{split}/<scene>/<frame>_color.png under {root} (splits found: {found})"
+            ) from None
+    return frames
+
+
+def _npy_header(path: Path) -> tuple[tuple[int, ...], np.dtype, int] | None:
+    """Shape, dtype and data offset of a ``.npy`` file, or None if its header is unreadable."""
+    try:
+        with open(path, "rb") as f:
+            version = np.lib.format.read_magic(f)
+            if version == (1, 0):
+                shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+            elif version == (2, 0):
+                shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+            else:
+                return None
+            return tuple(shape), np.dtype(dtype), f.tell()
+    except (OSError, ValueError, EOFError, SyntaxError, TypeError):
+        return None
+
+
+def output_complete(path: str | os.PathLike[str], verify: Verify = "header") -> bool:
+    """True when ``path`` is a complete depth ``.npy``: a readable header of a numeric array that squeezes to
+    2-D, and exactly the bytes the header promises (``"header"``), or loadable as a depth map (``"full"``)."""
+    path = Path(path)
+    if not path.is_file():
+        return False
+    if verify == "full":
+        try:
+            read_depth_array(path)
+        except (OSError, ValueError):
+            return False
+        return True
+    if verify != "header":
+        raise ValueError(f"verify: expected 'header' or 'full', got {verify!r}")
+    head = _npy_header(path)
+    if head is None:
+        return False
+    shape, dtype, offset = head
+    if dtype.hasobject or not np.issubdtype(dtype, np.number):
+        return False
+    dims = list(shape)
+    while len(dims) > 2 and dims[0] == 1:
+        dims.pop(0)
+    if len(dims) != 2 or min(dims) < 1:
+        return False
+    return path.stat().st_size == offset + math.prod(shape) * dtype.itemsize
+
+
+def _json_safe(value: Any) -> Any:
+    return json.loads(json.dumps(value, default=str))
+
+
+@dataclass
+class PrecomputeSummary:
+    """What a precompute run did.
+
+    Attributes:
+        estimator: the backend name (``simulated-lvm``, ``dinov2-dpt``, ...); source: the source's own name.
+        simulated: True for a benchmark tool standing in for a model (``metadata["simulated"]``).
+        metadata: the estimator's metadata; options: the options it was built with.
+        suffix: the files written, ``<frame>_<suffix>``.
+        frames: frames of this shard; done / skipped / failed: written, already complete, failed.
+        failures: ``(frame key, error)`` of the first failures.
+        seconds: wall time; images_per_second: ``done / seconds``.
+        stopped: why the run stopped early ('' when it went through).
+        summary_file: where the JSON summary was written ('' when it was not).
+    """
+
+    estimator: str
+    source: str
+    simulated: bool
+    metadata: dict[str, Any]
+    suffix: str
+    root: str = ""
+    splits: list[str] = field(default_factory=list)
+    shard: str = "0/1"
+    options: dict[str, Any] = field(default_factory=dict)
+    batch_size: int = 1
+    frames: int = 0
+    done: int = 0
+    skipped: int = 0
+    failed: int = 0
+    failures: list[tuple[str, str]] = field(default_factory=list)
+    seconds: float = 0.0
+    images_per_second: float = 0.0
+    stopped: str = ""
+    summary_file: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return _json_safe(asdict(self))
+
+    def format(self) -> str:
+        what = f"{self.estimator}" + (" (SIMULATED depth: a benchmark tool, not a model)" if self.simulated else "")
+        lines = [
+            f"depth precompute: estimator {what} -> <frame>_{self.suffix}",
+            f"  {self.frames} frames (shard {self.shard}): {self.done} done, {self.skipped} skipped "
+            f"(already complete), {self.failed} failed; {self.seconds:.1f} s, {self.images_per_second:.2f} images/s",
+        ]
+        lines += [f"  failed {k}: {e}" for k, e in self.failures]
+        if self.failed > len(self.failures):
+            lines.append(f"  ... and {self.failed - len(self.failures)} more failures")
+        if self.stopped:
+            lines.append(f"  stopped early: {self.stopped}")
+        return "\n".join(lines)
+
+
+def _estimator_info(source: Any) -> tuple[Any, Mapping[str, Any]]:
+    est = getattr(source, "estimator", None)
+    meta = getattr(est, "metadata", None) if est is not None else None
+    if meta is None:
+        meta = getattr(source, "metadata", None)
+    return est, dict(meta) if meta else {}
+
+
+def _write_depth(path: Path, depth: np.ndarray) -> None:
+    with atomic_open(path) as f:
+        np.save(f, np.ascontiguousarray(depth, dtype=np.float32), allow_pickle=False)
+
+
+def precompute_depth(
+    frames: Sequence[FrameRef],
+    source: DepthSource,
+    *,
+    suffix: str,
+    overwrite: bool = False,
+    batch_size: int = 1,
+    verify: Verify = "header",
+    max_failures: int | None = None,
+    on_progress: Callable[[int], Any] | None = None,
+    estimator: str | None = None,
+) -> PrecomputeSummary:
+    """Write ``source``'s depth of each frame to ``ref.side_file(suffix)`` (see the module docstring).
+
+    Args:
+        frames: the frames (already sharded).
+        source: a depth source ``(ref, rgb, intrinsics) -> (H, W) metres``.
+        suffix: the file name after the frame stem (``simulated_lvm_depth.npy``).
+        overwrite: redo frames whose file is complete.
+        batch_size: frames per ``estimate_batch`` call when the backend has one.
+        verify: how an existing file is checked (:func:`output_complete`).
+        max_failures: stop once more frames than this have failed (None: never).
+        on_progress: called with the number of frames finished (done, skipped or failed).
+        estimator: the backend name for the summary (default: the source's name).
+    """
+    suffix = DepthFile(suffix).suffix  # validates it, drops a leading '_'
+    if batch_size < 1:
+        raise ValueError(f"batch_size: expected a positive integer, got {batch_size}")
+    if max_failures is not None and max_failures < 0:
+        raise ValueError(f"max_failures: expected a non-negative integer or None, got {max_failures}")
+    src_name = str(getattr(source, "name", type(source).__name__))
+    est, meta = _estimator_info(source)
+    s = PrecomputeSummary(
+        estimator=estimator or src_name,
+        source=src_name,
+        simulated=bool(meta.get("simulated", False)),
+        metadata=_json_safe(meta),
+        suffix=suffix,
+        batch_size=batch_size,
+        frames=len(frames),
+    )
+    est_batch = getattr(est, "estimate_batch", None) if est is not None else None
+    src_batch = getattr(source, "estimate_batch", None)
+    batched = batch_size > 1 and (est_batch is not None or src_batch is not None)
+
+    def tick() -> None:
+        if on_progress is not None:
+            on_progress(1)
+
+    def fail(ref: FrameRef, e: Exception) -> None:
+        s.failed += 1
+        if len(s.failures) < _KEEP_FAILURES:
+            s.failures.append((ref.key, f"{type(e).__name__}: {e}"))
+        if max_failures is not None and s.failed > max_failures and not s.stopped:
+            s.stopped = f"more than {max_failures} frames failed"
+        tick()
+
+    def finish(ref: FrameRef, rgb: np.ndarray, depth: Any) -> None:
+        try:
+            d = check_depth_output(depth, rgb.shape, f"{src_name} on {ref.key}")
+            _write_depth(ref.side_file(suffix), d)
+        except Exception as e:
+            fail(ref, e)
+            return
+        s.done += 1
+        tick()
+
+    def single(ref: FrameRef, rgb: np.ndarray, intr: Any) -> None:
+        try:
+            depth = source(ref, rgb, intr)
+        except Exception as e:
+            fail(ref, e)
+            return
+        finish(ref, rgb, depth)
+
+    def run(batch: list[FrameRef]) -> None:
+        loaded = []
+        for ref in batch:
+            try:
+                loaded.append((ref, ref.read_color(), ref.read_intrinsics()))
+            except Exception as e:
+                fail(ref, e)
+        if not batched or len(loaded) < 2:
+            for item in loaded:
+                single(*item)
+                if s.stopped:
+                    return
+            return
+        refs, images, intrs = (list(v) for v in zip(*loaded, strict=True))
+        try:
+            depths = est_batch(images, intrs) if est_batch is not None else src_batch(refs, images, intrs)
+            if len(depths) != len(images):
+                raise ValueError(f"estimate_batch returned {len(depths)} depth maps for {len(images)} images")
+        except Exception:
+            for item in loaded:  # isolate the frame that fails
+                single(*item)
+                if s.stopped:
+                    return
+            return
+        for item, depth in zip(loaded, depths, strict=True):
+            finish(item[0], item[1], depth)
+
+    t0 = time.perf_counter()
+    pending: list[FrameRef] = []
+    for ref in frames:
+        if s.stopped:
+            break
+        if not overwrite and output_complete(ref.side_file(suffix), verify):
+            s.skipped += 1
+            tick()
+            continue
+        pending.append(ref)
+        if len(pending) >= (batch_size if batched else 1):
+            run(pending)
+            pending = []
+    if pending and not s.stopped:
+        run(pending)
+    s.seconds = time.perf_counter() - t0
+    s.images_per_second = s.done / s.seconds if s.seconds > 0 else 0.0
+    return s
+
+
+def default_summary_path(root: str | os.PathLike[str], suffix: str, shard: tuple[int, int] = (0, 1)) -> Path:
+    """``<root>/<suffix stem>_precompute.json`` (``..._precompute.shard-<i>-of-<n>.json`` for a shard)."""
+    stem = DepthFile(suffix).suffix[: -len(".npy")]
+    tail = "" if shard[1] == 1 else f".shard-{shard[0]}-of-{shard[1]}"
+    return Path(root) / f"{stem}_precompute{tail}.json"
+
+
+def precompute(
+    root: str | os.PathLike[str] | None,
+    estimator: str,
+    *,
+    splits: Iterable[str | tuple[str, str]] | None = None,
+    options: Mapping[str, Any] | None = None,
+    suffix: str | None = None,
+    shard: tuple[int, int] | str | None = None,
+    batch_size: int = 1,
+    overwrite: bool = False,
+    verify: Verify = "header",
+    max_failures: int | None = None,
+    on_progress: Callable[[int], Any] | None = None,
+    on_start: Callable[[int], Any] | None = None,
+    summary_path: str | os.PathLike[str] | Literal[False] | None = None,
+) -> PrecomputeSummary:
+    """Precompute the depth of backend ``estimator`` for the frames of ``splits`` under ``root``.
+
+    Args:
+        root: the NOCS-layout root (None: ``$MONODIFF9D_DATA``).
+        estimator: a registered depth backend (``simulated-lvm``, ``dinov2-dpt``, ...).
+        splits: ``'DATASET/SPLIT'`` strings (``Real/test``, ``CAMERA/train``, ``synthetic/val``); default
+            every split found (:func:`available_splits`).
+        options: the backend's constructor options (``model``, ``size``, ``device``, ...).
+        suffix: the output suffix (default :func:`default_suffix`).
+        shard: ``(i, n)`` or ``'i/n'``; default from ``RANK``/``WORLD_SIZE`` (:func:`env_shard`), else all.
+        on_start: called with the number of frames of the shard before the first one is processed.
+        summary_path: where the JSON summary goes (default :func:`default_summary_path`; False: nowhere).
+        The rest: as :func:`precompute_depth`.
+    """
+    from monodiff9d.perception.registry import backend, depth_source
+
+    root = resolve_root(root)
+    backend("depth", estimator)  # an unknown name fails before the frames are listed
+    if isinstance(shard, str):
+        shard = parse_shard(shard)
+    if shard is None:
+        shard = env_shard() or (0, 1)
+    i, n = parse_shard(f"{shard[0]}/{shard[1]}")
+    suffix = DepthFile(suffix if suffix is not None else default_suffix(estimator)).suffix
+    pairs = [parse_split(x) for x in splits] if splits is not None else available_splits(root)
+    frames = split_frames(root, pairs)[i::n]
+    options = dict(options or {})
+    source = depth_source(estimator, **options)
+    if on_start is not None:
+        on_start(len(frames))
+    s = precompute_depth(
+        frames,
+        source,
+        suffix=suffix,
+        overwrite=overwrite,
+        batch_size=batch_size,
+        verify=verify,
+        max_failures=max_failures,
+        on_progress=on_progress,
+        estimator=estimator,
+    )
+    s.root = str(root)
+    s.splits = [f"{d}/{sp}" for d, sp in pairs]
+    s.shard = f"{i}/{n}"
+    s.options = _json_safe(options)
+    if summary_path is not False:
+        path = Path(summary_path) if summary_path is not None else default_summary_path(root, suffix, (i, n))
+        s.summary_file = str(path)
+        atomic_write_text(path, json.dumps(s.to_dict(), indent=2) + "\n")
+    return s
