@@ -65,3 +65,12 @@ def test_data_never_imports_perception():
     )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+
+
+def test_readme_table_lists_every_backend():
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    table = readme[readme.index("| name | kind | weights") :]
+    for name in (*perception.DEPTH_BACKENDS, *perception.MASK_BACKENDS):
+        assert f"| `{name}` |" in table, f"README's perception table misses {name!r}"
