@@ -43,6 +43,44 @@ def generate(out: Path, scenes: int, frames: int, split: str, seed: int) -> None
     subprocess.run(cmd, check=True, capture_output=True, text=True)
 
 
+#: The DINOv2 sizes of the dpt-dinov2-*-nyu family: (hidden, layers, heads, DPT neck widths), as the
+#: transformers conversion script (convert_dinov2_depth_to_hf.py) builds them.
+DINOV2_DPT_ARCH = {
+    "small": (384, 12, 6, [48, 96, 192, 384]),
+    "base": (768, 12, 12, [96, 192, 384, 768]),
+    "large": (1024, 24, 16, [128, 256, 512, 1024]),
+}
+
+
+def random_dinov2_dpt(size: str, folder: Path) -> Path:
+    """The real ``dpt-dinov2-<size>-nyu`` architecture with random weights, saved as a transformers folder.
+
+    No weights can be downloaded here; the architecture alone sets the speed (the numbers it outputs are
+    meaningless, and the docs say so)."""
+    import torch
+    import transformers
+
+    hidden, layers, heads, neck = DINOV2_DPT_ARCH[size]
+    q = layers // 4
+    backbone = transformers.Dinov2Config(
+        hidden_size=hidden,
+        num_hidden_layers=layers,
+        num_attention_heads=heads,
+        intermediate_size=4 * hidden,
+        patch_size=14,
+        image_size=518,
+        out_indices=[q, 2 * q, 3 * q, 4 * q],
+        apply_layernorm=True,
+        reshape_hidden_states=False,
+    )
+    config = transformers.DPTConfig(
+        backbone_config=backbone, neck_hidden_sizes=neck, use_bias_in_fusion_residual=False, add_projection=True
+    )
+    torch.manual_seed(0)
+    transformers.DPTForDepthEstimation(config).save_pretrained(folder / f"dpt-dinov2-{size}-nyu-random")
+    return folder / f"dpt-dinov2-{size}-nyu-random"
+
+
 def option(text: str) -> tuple[str, object]:
     key, _, value = text.partition("=")
     try:
@@ -70,7 +108,21 @@ def main() -> None:
     ap.add_argument("--measure-error", action="store_true", help="also measure the object-point depth error")
     ap.add_argument("--keep", action="store_true", help="keep the benchmark's depth files")
     ap.add_argument("--no-write", action="store_true", help="print only, leave docs/benchmarks.md alone")
+    ap.add_argument(
+        "--random-dinov2-dpt",
+        choices=sorted(DINOV2_DPT_ARCH),
+        help="time dinov2-dpt on the real architecture of that size with random weights (speed only)",
+    )
+    ap.add_argument("--section", default="depth_precompute", help="the docs/benchmarks.md section to write")
     args = ap.parse_args()
+    random_note = ""
+    if args.random_dinov2_dpt:
+        args.estimator, args.size = "dinov2-dpt", args.random_dinov2_dpt
+        args.model = str(random_dinov2_dpt(args.random_dinov2_dpt, Path(tempfile.mkdtemp())))
+        random_note = (
+            f" (the real `dpt-dinov2-{args.size}-nyu` architecture with RANDOM weights: a speed measurement only; "
+            "its depth is meaningless)"
+        )
 
     options = dict(args.option)
     options.update({k: getattr(args, k) for k in ("model", "size", "device", "dtype") if getattr(args, k) is not None})
@@ -134,6 +186,9 @@ def main() -> None:
                     for s in (suffix, f"cli_{suffix}"):
                         f.side_file(s).unlink(missing_ok=True)
     name = args.estimator + (" (SIMULATED: the sensor depth corrupted, a benchmark tool)" if summary.simulated else "")
+    name += random_note
+    if random_note:
+        options["model"] = f"<dpt-dinov2-{args.size}-nyu-random>"
     gpu = ""
     if str(options.get("device", "")).startswith("cuda"):
         import torch
@@ -141,7 +196,7 @@ def main() -> None:
         gpu = f", GPU {torch.cuda.get_device_name(torch.device(options['device']))}"
     body = "\n".join(
         [
-            "## Depth precompute (`benchmarks/depth_precompute.py`)",
+            f"## Depth precompute (`benchmarks/depth_precompute.py`{', ' + args.estimator if random_note else ''})",
             "",
             f"Machine: {machine()}{gpu}; load average {'/'.join(f'{x:.1f}' for x in os.getloadavg())} while measured.",
             "",
@@ -156,13 +211,13 @@ def main() -> None:
             *([cli] if cli else []),
             *([error] if error else []),
             "",
-            "Reproduce: `.venv/bin/python benchmarks/depth_precompute.py` (`--estimator dinov2-dpt --model DIR "
-            "--device cuda --batch-sizes 1,8` for a transformers model).",
+            f"Command: `.venv/bin/python benchmarks/depth_precompute.py {' '.join(sys.argv[1:])}` "
+            "(`--estimator dinov2-dpt --model DIR --device cuda --batch-sizes 1,8` for real weights).",
         ]
     )
     print(body)
     if not args.no_write:
-        update_section("depth_precompute", body)
+        update_section(args.section, body)
 
 
 if __name__ == "__main__":
