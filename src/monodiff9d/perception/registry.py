@@ -164,6 +164,16 @@ _BACKENDS: tuple[Backend, ...] = (
         "(global scale, low-frequency warp, blurred edges, dropped thin parts); options: SimulatedLVMConfig fields",
         "stands in for the DINOv2 depth (10-20 cm object-point error, Fig. 1) on synthetic data",
     ),
+    Backend(
+        "synthetic-trained",
+        "depth",
+        "monodiff9d.perception.depth_trained:SyntheticTrainedDepth",
+        True,
+        "a checkpoint made by `monodiff9d train-depth --config configs/depth.yaml` (`<out_dir>/depth_net.pt`, or "
+        "a training checkpoint `<out_dir>/checkpoints/last.pt`); nothing is downloaded (the EfficientNet-Lite0 "
+        "ImageNet start ships with a dependency). Options `checkpoint` (required), `device`, `flip_average`, "
+        "`batch_size`",
+    ),
 )
 
 #: name -> backend, per kind.
