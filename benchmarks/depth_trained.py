@@ -9,7 +9,7 @@ Run: ``.venv/bin/python benchmarks/depth_trained.py [--config configs/depth.yaml
   101, in a child process).
 * Model: ``--checkpoint`` when given; else ``<out_dir>/depth_net.pt`` when it was trained with this very config
   for all of ``max_steps``; else the config is trained (``DepthTrainer``, resuming ``<out_dir>/checkpoints/last.pt``
-  when it belongs to the same network), about 15-25 minutes on a 2-core CPU for configs/depth.yaml (estimate).
+  when it belongs to the same network), about 15-23 minutes on a 2-core CPU for configs/depth.yaml (an estimate).
 * Scores (:func:`monodiff9d.perception.depth_training.evaluate_depth`, at 640x480, against the sensor depth): AbsRel,
   RMSE (m), the mean |error| of the object pixels under the ground-truth masks (cm) and the median scale ratio
   (estimate / sensor), on every frame of the held-out val split (another seed than the training split), on a
