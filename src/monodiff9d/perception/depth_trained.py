@@ -179,8 +179,11 @@ class _Lite0Encoder(nn.Module):
     """EfficientNet-Lite0 without its head, cut into five levels. Input in [0, 1]: converted to TensorFlow's
     ``(255 x - 127) / 128``, the range of the ImageNet weights.
 
-    ``backbone`` is a :class:`~monodiff9d.model.backbones.EfficientNetLite0`, so that
-    :func:`~monodiff9d.model.backbones.load_pretrained_backbone` loads it (before :meth:`drop_head`).
+    ``backbone`` is a :class:`~monodiff9d.model.backbones.EfficientNetLite0` (timm's ``tf_efficientnet_lite0``)
+    with the 1280-channel head replaced by identities; its own ImageNet-normalised-input conversion is bypassed (the
+    input here is in [0, 1]). :meth:`load_imagenet` loads the packaged weights into a full EfficientNetLite0 through
+    :func:`~monodiff9d.model.backbones.load_pretrained_backbone` (every key and shape checked) and copies every
+    tensor this encoder has.
     """
 
     def __init__(self) -> None:
