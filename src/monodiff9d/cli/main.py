@@ -7,7 +7,7 @@ import sys
 from collections.abc import Sequence
 
 from monodiff9d import __version__
-from monodiff9d.cli import convert_official, data, demo, evaluate_results, synth, train
+from monodiff9d.cli import convert_official, data, demo, evaluate_results, synth, train, train_segmenter
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -17,7 +17,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"monodiff9d {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (demo, evaluate_results, synth, data, train, convert_official):
+    for module in (demo, evaluate_results, synth, data, train, train_segmenter, convert_official):
         module.add_parser(sub)
     return parser
 

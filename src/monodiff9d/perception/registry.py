@@ -135,6 +135,16 @@ _BACKENDS: tuple[Backend, ...] = (
         "Options `model` (default `Intel/zoedepth-nyu`), `device`, `dtype`, `batch_size`, `flip_average`, "
         "`cache_dir`, `revision`",
     ),
+    Backend(
+        "synthetic-trained",
+        "masks",
+        "monodiff9d.perception.segment_trained:SyntheticTrainedSegmenter",
+        True,
+        "a checkpoint made by `monodiff9d train-segmenter --config configs/segmenter.yaml` (`<out_dir>/segmenter.pt` "
+        "or a training checkpoint); nothing is downloaded. Options `checkpoint` (required), `score_threshold` "
+        "(default 0.5), `mask_threshold` (0.5), `max_detections` (20), `device`",
+        "",
+    ),
 )
 
 #: name -> backend, per kind.

@@ -1,0 +1,66 @@
+"""``monodiff9d train-segmenter --config CONFIG [--resume [CKPT]] [--set KEY=VALUE ...]``.
+
+Trains the ``synthetic-trained`` Mask R-CNN (:mod:`monodiff9d.perception.segmenter_training`) on
+generated scenes; ``OUT/segmenter.pt`` is what ``perception.segmenter("synthetic-trained", checkpoint=...)``
+loads.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from monodiff9d.cli.train import _override
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "train-segmenter",
+        help="train the synthetic-trained instance segmenter (Mask R-CNN) from a YAML config",
+        description="Train torchvision's Mask R-CNN on an ImageNet EfficientNet-Lite0 + FPN backbone on the project's "
+        "generated scenes (see configs/segmenter.yaml). Logs to OUT/train_log.csv and val_log.csv; checkpoints to "
+        "OUT/checkpoints/; the segmenter's weights to OUT/segmenter.pt.",
+    )
+    p.add_argument("--config", required=True, help="YAML segmenter training config (see configs/segmenter.yaml)")
+    p.add_argument(
+        "--resume",
+        nargs="?",
+        const="last",
+        metavar="CKPT",
+        help="continue from a training checkpoint (default: OUT/checkpoints/last.pt)",
+    )
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        type=_override,
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config value, dotted keys (e.g. net.min_size=256; repeatable)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from monodiff9d.perception.segmenter_training import SegmenterTrainer, load_segmenter_config
+
+    cfg = load_segmenter_config(args.config, dict(args.overrides))
+    resume = None
+    if args.resume is not None:
+        resume = Path(cfg.out_dir) / "checkpoints" / "last.pt" if args.resume == "last" else Path(args.resume)
+    progress = None if args.no_progress else (lambda total, initial: tqdm(total=total, initial=initial, unit="step"))
+    trainer = SegmenterTrainer(cfg, resume=resume, progress=progress)
+    n = sum(p.numel() for p in trainer.params)
+    print(
+        f"training the segmenter ({n:,} trainable parameters) on {trainer.device}, {len(trainer.frames)} frames, "
+        f"from step {trainer.step} to {cfg.max_steps}; output in {cfg.out_dir}"
+    )
+    logs = trainer.fit()
+    if logs:
+        print(f"done: step {logs[-1].step}, loss {logs[-1].loss:.4f}; weights in {Path(cfg.out_dir) / 'segmenter.pt'}")
+    else:
+        print(f"nothing to do: the run is at step {trainer.step} of {cfg.max_steps}")
+    return 0
