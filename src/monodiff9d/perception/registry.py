@@ -174,6 +174,16 @@ _BACKENDS: tuple[Backend, ...] = (
         "ImageNet start ships with a dependency). Options `checkpoint` (required), `device`, `flip_average`, "
         "`batch_size`",
     ),
+    Backend(
+        "synthetic-trained",
+        "masks",
+        "monodiff9d.perception.segment_trained:SyntheticTrainedSegmenter",
+        True,
+        "a checkpoint made by `monodiff9d train-segmenter --config configs/segmenter.yaml` (`<out_dir>/segmenter.pt` "
+        "or a training checkpoint); nothing is downloaded. Options `checkpoint` (required), `score_threshold` "
+        "(default 0.5), `mask_threshold` (0.5), `max_detections` (20), `device`",
+        "",
+    ),
 )
 
 #: name -> backend, per kind.
