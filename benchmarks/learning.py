@@ -313,6 +313,28 @@ def write_docs(results: list[dict], args, sizes: dict) -> str:
         )
     head = " | ".join(LABELS[m] for m in METRICS)
     cmd = " ".join(["benchmarks/learning.py", *sys.argv[1:]])
+    classes = None
+    class_rows = []
+    for r in results:
+        last = r["curve"][-1]
+        per = last["val"].get("class_10deg10cm")
+        if per is None:
+            continue
+        classes = classes or list(per)
+        tr = last["train"].get("class_10deg10cm", {})
+        class_rows.append(
+            f"| {r['name']} | "
+            + " | ".join(f"{100 * per[c]:.0f} / {100 * tr.get(c, float('nan')):.0f}" for c in classes)
+            + " |"
+        )
+    class_table = ""
+    if classes:
+        class_table = (
+            "Per category, 10°10cm AP (%) at the last step, val / train frames (the mean above averages these six):\n\n"
+            + f"| config | {' | '.join(classes)} |\n|---|{'---|' * len(classes)}\n"
+            + "\n".join(class_rows)
+            + "\n"
+        )
     body = f"""## Learning curves (`benchmarks/learning.py`)
 
 Machine: {machine()}, {torch.get_num_threads()} torch threads.
@@ -332,6 +354,11 @@ Val APs (%) at the last step, median errors of each object's own prediction, and
 | config | objective | step | {head} | val median rot / trans | train 10°10cm / 3D50 | loss | objects/s |
 |---|---|---|{"---|" * len(METRICS)}---|---|---|---|
 {chr(10).join(rows)}
+
+{class_table}
+`objects/s` is each run's training throughput; several runs shared the CPU with other jobs, so it is
+not a speed measurement (that is `benchmarks/train_speed.py`, below). A configuration's own
+`_steps` / `_data` (see `CONFIGS` in the script) override the step count and train split above.
 
 ![learning curves](learning_curves.png)
 

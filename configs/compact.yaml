@@ -1,8 +1,9 @@
 # The embedded default: the compact network (10.8M parameters) on the project's own synthetic scenes,
 # the recipe measured by benchmarks/learning.py (docs/benchmarks.md, "Learning curves"): 600 steps of
-# batch 32, one LR triangle 1e-5 -> 1e-3 -> 1e-5, x0 prediction. 0.65-0.75 s per step measured on a 2-core
-# CPU (7-8 minutes); held-out val there: 3D50 95 %, 10°10cm 41 %, median 4.9° / 0.7 cm (the regression
-# twin: 62 %, 30 %, 7.3°; the paper's epsilon objective: 0 %, 4 %, 43°).
+# batch 32, one LR triangle 1e-5 -> 1e-3 -> 1e-5, x0 prediction. 0.38-0.66 s per step measured on a 2-core
+# CPU (4-7 minutes; cpu_amp: true, bfloat16, 0.33 s); held-out val there: 3D50 95 %, 10°10cm 41 %, median
+# 4.9° / 0.7 cm (the regression twin: 62 %, 30 %, 7.3°; the paper's epsilon objective: 0 %, 0-4 %, 43-53°).
+# 3000 steps did not do better on val (39 %): the model memorises its training instances.
 #   monodiff9d synth --out data/synth --scenes 40 --frames 5 --split train --seed 100 --workers 2
 #   monodiff9d synth --out data/synth --scenes 8 --frames 5 --split val --seed 101 --workers 2
 #   monodiff9d train --config configs/compact.yaml

@@ -10,7 +10,7 @@ and the schedule::
     max_steps: 300000
 
 ``configs/paper.yaml`` is the paper's recipe; ``configs/compact.yaml`` trains the compact model on a CPU
-(600 steps, about 8 minutes on 2 cores).
+(600 steps, 4-7 minutes measured on 2 cores).
 """
 
 from __future__ import annotations
