@@ -102,3 +102,19 @@ def test_atomic_open_replaces_only_on_success(tmp_path):
         raise RuntimeError("boom")
     assert target.read_bytes() == b"first"
     assert [p.name for p in target.parent.iterdir()] == ["out.bin"]
+
+
+def test_read_yaml_config_applies_dotted_overrides_and_names_the_file(tmp_path):
+    from monodiff9d.data.io import read_yaml_config
+
+    path = tmp_path / "c.yaml"
+    path.write_text("optim: {lr_max: 1.0e-4}\nseed: 3\n")
+    d = read_yaml_config(path, {"optim.lr_max": 1e-3, "data.depth": "sensor"})
+    assert d == {"optim": {"lr_max": 1e-3}, "seed": 3, "data": {"depth": "sensor"}}
+    with pytest.raises(ValueError, match=r"c\.yaml: override 'seed\.x': 'seed' is not a section"):
+        read_yaml_config(path, {"seed.x": 1})
+    with pytest.raises(FileNotFoundError, match=r"nope\.yaml: no such config file \(expected a YAML depth config\)"):
+        read_yaml_config(tmp_path / "nope.yaml", what="YAML depth config")
+    path.write_text("- 1\n- 2\n")
+    with pytest.raises(ValueError, match="expected a mapping at the top level, got list"):
+        read_yaml_config(path)

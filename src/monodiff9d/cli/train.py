@@ -18,14 +18,10 @@ def _override(text: str) -> tuple[str, object]:
     return key.strip(), yaml.safe_load(value)
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "train",
-        help="train a MonoDiff9D model from a YAML config",
-        description="Train with the DDPM objective (Adam, cyclic LR). Logs to OUT/train_log.csv, val_log.csv and "
-        "TensorBoard; checkpoints to OUT/checkpoints/. Run under torchrun for DistributedDataParallel.",
-    )
-    p.add_argument("--config", required=True, help="YAML training config (see configs/)")
+def add_training_arguments(p: argparse.ArgumentParser, config_help: str, example: str) -> None:
+    """``--config``, ``--resume [CKPT]``, ``--set KEY=VALUE`` and ``--no-progress``: the options every
+    training command (``train``, ``train-depth``, ``train-segmenter``) shares."""
+    p.add_argument("--config", required=True, help=config_help)
     p.add_argument(
         "--resume",
         nargs="?",
@@ -40,9 +36,26 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override a config value, dotted keys (repeatable)",
+        help=f"override a config value, dotted keys (e.g. {example}; repeatable)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def resume_path(resume: str | None, out_dir: str) -> Path | None:
+    """The checkpoint ``--resume`` names (``last``: ``OUT/checkpoints/last.pt``), or None."""
+    if resume is None:
+        return None
+    return Path(out_dir) / "checkpoints" / "last.pt" if resume == "last" else Path(resume)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "train",
+        help="train a MonoDiff9D model from a YAML config",
+        description="Train with the DDPM objective (Adam, cyclic LR). Logs to OUT/train_log.csv, val_log.csv and "
+        "TensorBoard; checkpoints to OUT/checkpoints/. Run under torchrun for DistributedDataParallel.",
+    )
+    add_training_arguments(p, "YAML training config (see configs/)", "optim.lr_max=1e-3")
     p.set_defaults(run=run)
 
 
@@ -53,9 +66,7 @@ def run(args: argparse.Namespace) -> int:
     from monodiff9d.training.trainer import Trainer
 
     cfg = load_config(args.config, dict(args.overrides))
-    resume = None
-    if args.resume is not None:
-        resume = Path(cfg.out_dir) / "checkpoints" / "last.pt" if args.resume == "last" else Path(args.resume)
+    resume = resume_path(args.resume, cfg.out_dir)
     progress = None if args.no_progress else (lambda total, initial: tqdm(total=total, initial=initial, unit="step"))
     trainer = Trainer(cfg, resume=resume, progress=progress)
     if trainer.info.is_main:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from monodiff9d.cli.train import _override
+from monodiff9d.cli.train import add_training_arguments, resume_path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -17,24 +17,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "Adam, cosine LR). Logs to OUT/train_log.csv (and val_log.csv); checkpoints to OUT/checkpoints/; the weights "
         "the 'synthetic-trained' depth backend loads to OUT/depth_net.pt.",
     )
-    p.add_argument("--config", required=True, help="YAML depth-training config (see configs/depth.yaml)")
-    p.add_argument(
-        "--resume",
-        nargs="?",
-        const="last",
-        metavar="CKPT",
-        help="continue from a training checkpoint (default: OUT/checkpoints/last.pt)",
-    )
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        type=_override,
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a config value, dotted keys (e.g. net.encoder=tiny_cnn; repeatable)",
-    )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_training_arguments(p, "YAML depth-training config (see configs/depth.yaml)", "net.encoder=tiny_cnn")
     p.set_defaults(run=run)
 
 
@@ -44,9 +27,7 @@ def run(args: argparse.Namespace) -> int:
     from monodiff9d.perception.depth_training import WEIGHTS_NAME, DepthTrainer, load_depth_config
 
     cfg = load_depth_config(args.config, dict(args.overrides))
-    resume = None
-    if args.resume is not None:
-        resume = Path(cfg.out_dir) / "checkpoints" / "last.pt" if args.resume == "last" else Path(args.resume)
+    resume = resume_path(args.resume, cfg.out_dir)
     bars = not args.no_progress
     progress = (lambda total, initial: tqdm(total=total, initial=initial, unit="step")) if bars else None
     trainer = DepthTrainer(cfg, resume=resume, progress=progress)

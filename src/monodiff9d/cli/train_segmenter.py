@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from monodiff9d.cli.train import _override
+from monodiff9d.cli.train import add_training_arguments, resume_path
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -21,24 +21,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "generated scenes (see configs/segmenter.yaml). Logs to OUT/train_log.csv and val_log.csv; checkpoints to "
         "OUT/checkpoints/; the segmenter's weights to OUT/segmenter.pt.",
     )
-    p.add_argument("--config", required=True, help="YAML segmenter training config (see configs/segmenter.yaml)")
-    p.add_argument(
-        "--resume",
-        nargs="?",
-        const="last",
-        metavar="CKPT",
-        help="continue from a training checkpoint (default: OUT/checkpoints/last.pt)",
-    )
-    p.add_argument(
-        "--set",
-        dest="overrides",
-        type=_override,
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a config value, dotted keys (e.g. net.min_size=256; repeatable)",
-    )
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_training_arguments(p, "YAML segmenter training config (see configs/segmenter.yaml)", "net.min_size=256")
     p.set_defaults(run=run)
 
 
@@ -48,9 +31,7 @@ def run(args: argparse.Namespace) -> int:
     from monodiff9d.perception.segmenter_training import SegmenterTrainer, load_segmenter_config
 
     cfg = load_segmenter_config(args.config, dict(args.overrides))
-    resume = None
-    if args.resume is not None:
-        resume = Path(cfg.out_dir) / "checkpoints" / "last.pt" if args.resume == "last" else Path(args.resume)
+    resume = resume_path(args.resume, cfg.out_dir)
     progress = None if args.no_progress else (lambda total, initial: tqdm(total=total, initial=initial, unit="step"))
     trainer = SegmenterTrainer(cfg, resume=resume, progress=progress)
     n = sum(p.numel() for p in trainer.params)

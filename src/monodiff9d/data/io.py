@@ -15,7 +15,7 @@ import os
 import pickle
 import tempfile
 from collections import OrderedDict
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -329,3 +329,35 @@ def read_json(path: str | os.PathLike[str], expected: str = "a JSON file") -> An
         return json.loads(path.read_text(encoding="utf-8"))
     except (ValueError, UnicodeDecodeError) as e:
         raise ValueError(f"{path}: not valid JSON ({e}; expected {expected})") from e
+
+
+def read_yaml_config(
+    path: str | os.PathLike[str], overrides: Mapping[str, Any] | None = None, what: str = "YAML config"
+) -> dict[str, Any]:
+    """A YAML config file as a dict, with ``overrides`` (dotted keys, ``{'optim.lr_max': 1e-3}``) applied.
+
+    The one reader behind every ``--config`` / ``--set`` of the command line (pose, depth and segmenter
+    training). ``what`` names the expected file in errors. Raises ``FileNotFoundError`` for a missing
+    file and ``ValueError`` for invalid YAML, a non-mapping top level, or an override whose parent is
+    not a section.
+    """
+    import yaml
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such config file (expected a {what})")
+    try:
+        d = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise ValueError(f"{path}: not valid YAML ({e})") from e
+    if not isinstance(d, dict):
+        raise ValueError(f"{path}: expected a mapping at the top level, got {type(d).__name__}")
+    for key, value in (overrides or {}).items():
+        node = d
+        *parents, leaf = key.split(".")
+        for p in parents:
+            node = node.setdefault(p, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"{path}: override {key!r}: {p!r} is not a section")
+        node[leaf] = value
+    return d

@@ -45,6 +45,7 @@ import torch
 import monodiff9d
 from monodiff9d.data.augment import AugmentConfig, color_jitter
 from monodiff9d.data.frames import BACKGROUND_ID, DATA_ENV, FrameRef
+from monodiff9d.data.io import read_yaml_config
 from monodiff9d.data.nocs import nocs_frames
 from monodiff9d.model.checkpoint import atomic_torch_save, safe_torch_load
 from monodiff9d.perception.base import DepthEstimator
@@ -194,25 +195,7 @@ class DepthTrainConfig:
 
 def load_depth_config(path: str | os.PathLike[str], overrides: Mapping[str, Any] | None = None) -> DepthTrainConfig:
     """Read a YAML depth-training config; ``overrides`` (dotted keys, e.g. ``{'net.encoder': 'tiny_cnn'}``) win."""
-    import yaml
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such config file (expected a YAML depth-training config)")
-    try:
-        d = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path}: not valid YAML ({e})") from e
-    if not isinstance(d, dict):
-        raise ValueError(f"{path}: expected a mapping at the top level, got {type(d).__name__}")
-    for key, value in (overrides or {}).items():
-        node = d
-        *parents, leaf = key.split(".")
-        for p in parents:
-            node = node.setdefault(p, {})
-            if not isinstance(node, dict):
-                raise ValueError(f"--set {key}: {p!r} is not a mapping in {path}")
-        node[leaf] = value
+    d = read_yaml_config(path, overrides, "YAML depth-training config")
     return DepthTrainConfig.from_dict(d, source=str(path))
 
 

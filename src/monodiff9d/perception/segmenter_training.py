@@ -37,6 +37,7 @@ import torch
 
 import monodiff9d
 from monodiff9d.data.frames import DATA_ENV, FrameRef
+from monodiff9d.data.io import read_yaml_config
 from monodiff9d.data.nocs import NocsFrameRef, nocs_frames, split_model_extents
 from monodiff9d.model.checkpoint import atomic_torch_save, safe_torch_load
 from monodiff9d.perception.mask_eval import MaskEvaluation, evaluate_segmenter
@@ -191,25 +192,7 @@ def load_segmenter_config(
     path: str | os.PathLike[str], overrides: Mapping[str, Any] | None = None
 ) -> SegmenterTrainConfig:
     """Read a YAML segmenter config; ``overrides`` (dotted keys, e.g. ``{'net.min_size': 256}``) win."""
-    import yaml
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such config file (expected a YAML segmenter training config)")
-    try:
-        d = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path}: not valid YAML ({e})") from e
-    if not isinstance(d, dict):
-        raise ValueError(f"{path}: expected a mapping at the top level, got {type(d).__name__}")
-    for key, value in (overrides or {}).items():
-        node = d
-        *parents, leaf = key.split(".")
-        for p in parents:
-            node = node.setdefault(p, {})
-            if not isinstance(node, dict):
-                raise ValueError(f"{path}: override {key!r}: {p!r} is not a section")
-        node[leaf] = value
+    d = read_yaml_config(path, overrides, "YAML segmenter training config")
     return SegmenterTrainConfig.from_dict(d, source=str(path))
 
 

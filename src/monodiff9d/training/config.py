@@ -19,11 +19,11 @@ import dataclasses
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from monodiff9d.data.augment import AUGMENT_MODES
 from monodiff9d.data.frames import DATA_ENV
+from monodiff9d.data.io import read_yaml_config
 from monodiff9d.diffusion.config import DiffusionConfig
 from monodiff9d.diffusion.config import preset as diffusion_preset
 from monodiff9d.model.config import ModelConfig
@@ -255,22 +255,6 @@ def _build(cls: type, d: Mapping[str, Any], name: str) -> Any:
 
 def load_config(path: str | os.PathLike[str], overrides: Mapping[str, Any] | None = None) -> TrainConfig:
     """Read a YAML training config; ``overrides`` (dotted keys, e.g. ``{'optim.lr_max': 1e-3}``) win."""
-    import yaml
-
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such config file (expected a YAML training config)")
-    try:
-        d = yaml.safe_load(path.read_text()) or {}
-    except yaml.YAMLError as e:
-        raise ValueError(f"{path}: not valid YAML ({e})") from e
-    if not isinstance(d, dict):
-        raise ValueError(f"{path}: expected a mapping at the top level, got {type(d).__name__}")
-    for key, value in (overrides or {}).items():
-        node = d
-        *parents, leaf = key.split(".")
-        for p in parents:
-            node = node.setdefault(p, {})
-        node[leaf] = value
+    d = read_yaml_config(path, overrides, "YAML training config")
     # Relative roots in a config file are relative to the working directory, as on the command line.
     return TrainConfig.from_dict(d, source=str(path))
