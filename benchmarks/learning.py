@@ -47,8 +47,8 @@ METRICS = ("IoU50", "IoU75", "5deg5cm", "10deg5cm", "10deg10cm", "10deg", "10cm"
 LABELS = dict(zip(METRICS, ("3D50", "3D75", "5°5cm", "10°5cm", "10°10cm", "10°", "10cm"), strict=True))
 
 #: A cheaper compact network (a 4x4 patch stem, then three stride-2 stages, instead of five 3x3 stride-2
-#: stages from 192x192; no PointNet feature transform): about half the CPU model step. ``x0-patch-stem``
-#: measures what it costs in accuracy.
+#: stages from 192x192; no PointNet feature transform): a CPU model step of 0.19-0.25 s instead of
+#: 0.29 s (float32). ``x0-patch-stem`` measures what it costs in accuracy.
 PATCH_STEM = {"tiny_cnn_widths": (32, 64, 128, 128), "tiny_cnn_stem_stride": 4, "feature_transform": False}
 
 #: name -> (model overrides, diffusion preset and overrides, description). Model keys starting with

@@ -7,6 +7,7 @@ never sees half a file); read with ``torch.load(weights_only=True)`` (no code ru
 from __future__ import annotations
 
 import os
+import subprocess
 import zipfile
 from collections.abc import Mapping
 from pathlib import Path
@@ -104,3 +105,23 @@ def load_checkpoint(path: str | os.PathLike[str], device: torch.device | str = "
         model = MonoDiff9DNet(ckpt["config"])
     model.load_state_dict(ckpt["model"], strict=True, assign=True)
     return model.to(device).eval()
+
+
+def git_commit(path: str | os.PathLike[str] | None = None) -> str | None:
+    """The commit of the git checkout holding ``path`` (default: this package), ``+dirty`` when tracked files
+    have local changes; None outside a checkout or without git. Recorded in checkpoints as provenance."""
+    where = Path(path) if path is not None else Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(where), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10, check=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(where), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return head + ("+dirty" if dirty else "") if head else None

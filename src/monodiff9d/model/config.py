@@ -198,8 +198,9 @@ PRESETS: Mapping[str, Mapping[str, Any]] = MappingProxyType(
         # Exactly the official network: 394,560,664 parameters (+ the 60 BatchNorm buffers).
         "paper": MappingProxyType({}),
         # Narrow and shallow: width 32 + 2*128 + 64 = 352, 3 blocks per part, a small CNN on the crop.
-        # A cheaper CNN (a 4x4 patch stem) without PointNet's feature transform halves the model step on a
-        # CPU but learns rotation more slowly (docs/benchmarks.md, "Learning curves": x0-patch-stem).
+        # A cheaper CNN (a 4x4 patch stem) without PointNet's feature transform takes a CPU model step from 0.29 s to
+        # 0.19-0.25 s (float32; bfloat16 0.19 -> 0.16 s) but learns rotation more slowly
+        # (docs/benchmarks.md, "Learning curves": x0-patch-stem).
         "compact": MappingProxyType(
             {
                 "rgb_backbone": "tiny_cnn",

@@ -32,7 +32,6 @@ import csv
 import dataclasses
 import math
 import os
-import subprocess
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -47,7 +46,7 @@ from monodiff9d.data.augment import AugmentConfig, color_jitter
 from monodiff9d.data.frames import BACKGROUND_ID, DATA_ENV, FrameRef
 from monodiff9d.data.io import read_yaml_config
 from monodiff9d.data.nocs import nocs_frames
-from monodiff9d.model.checkpoint import atomic_torch_save, safe_torch_load
+from monodiff9d.model.checkpoint import atomic_torch_save, git_commit, safe_torch_load
 from monodiff9d.perception.base import DepthEstimator
 from monodiff9d.perception.depth_trained import (
     DEPTH_TRAIN_FORMAT,
@@ -425,26 +424,6 @@ def evaluate_depth(
 
 # --------------------------------------------------------------------------------------------------------------
 # The trainer
-
-
-def git_commit(path: str | os.PathLike[str] | None = None) -> str | None:
-    """The commit of the git checkout holding ``path`` (default: this package), ``+dirty`` when it has local
-    changes; None outside a checkout or without git."""
-    where = Path(path) if path is not None else Path(monodiff9d.__file__).resolve().parent
-    try:
-        head = subprocess.run(
-            ["git", "-C", str(where), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(where), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return head + ("+dirty" if dirty else "") if head else None
 
 
 @dataclass

@@ -2,7 +2,7 @@
 
 ::
 
-    est = perception.depth_estimator("dinov2-dpt", model="path/or/hub-id", size="large", device="cuda")
+    est = perception.depth_estimator("dinov2-dpt", model="path/or/hub-id", size="large", device=device)
     seg = perception.segmenter("maskrcnn", weights="nocs_maskrcnn.pth")
     depth = perception.depth_source("sensor")          # what data.depth names: any depth backend
     masks = perception.mask_source("nocs-results")     # what data.masks / val_masks name: any mask backend

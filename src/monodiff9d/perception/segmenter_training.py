@@ -25,7 +25,6 @@ import csv
 import dataclasses
 import math
 import os
-import subprocess
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -39,7 +38,7 @@ import monodiff9d
 from monodiff9d.data.frames import DATA_ENV, FrameRef
 from monodiff9d.data.io import read_yaml_config
 from monodiff9d.data.nocs import NocsFrameRef, nocs_frames, split_model_extents
-from monodiff9d.model.checkpoint import atomic_torch_save, safe_torch_load
+from monodiff9d.model.checkpoint import atomic_torch_save, git_commit, safe_torch_load
 from monodiff9d.perception.mask_eval import MaskEvaluation, evaluate_segmenter
 from monodiff9d.perception.segment_trained import (
     NUM_CLASSES,
@@ -57,7 +56,6 @@ __all__ = [
     "augment_sample",
     "collate_detection",
     "frame_targets",
-    "git_commit",
     "instance_targets",
     "load_segmenter_config",
 ]
@@ -338,26 +336,6 @@ class _SampleRange(torch.utils.data.Sampler[int]):
 # ---------------------------------------------------------------------------------------------------
 # Training
 # ---------------------------------------------------------------------------------------------------
-
-
-def git_commit(path: str | os.PathLike[str] | None = None) -> str | None:
-    """The git commit of the checkout holding ``path`` (default: this package), with ``-dirty`` when
-    tracked files are modified; None outside a git checkout or without git."""
-    where = Path(path) if path is not None else Path(__file__).resolve().parent
-    try:
-        head = subprocess.run(
-            ["git", "-C", str(where), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(where), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return f"{head}-dirty" if dirty else head or None
 
 
 @dataclasses.dataclass
