@@ -86,8 +86,8 @@ CONFIGS: dict[str, tuple[dict, dict, str]] = {
     ),
     "x0-lite0": (
         {"rgb_backbone": "efficientnet_lite0", "_init": "imagenet"},
-        {"preset": "paper", "prediction_type": "sample"},
-        "x0 prediction, RGB backbone EfficientNet-Lite0 from ImageNet (instead of tiny_cnn from scratch)",
+        {"preset": "x0"},
+        "x0 preset, RGB backbone EfficientNet-Lite0 from ImageNet (instead of tiny_cnn from scratch)",
     ),
     "unit": (
         {},
