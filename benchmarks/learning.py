@@ -175,7 +175,7 @@ def centroid_reference(root: Path) -> dict:
     """No network: translation = the point centroid, size = the category's mean training size,
     rotation = identity. What the val metrics give for a model that learnt nothing from its input."""
     from monodiff9d.evaluation.metrics import evaluate
-    from monodiff9d.training.validate import frame_results
+    from monodiff9d.pipeline import ObjectPredictions, frame_results
 
     sizes: dict[int, list] = {}
     for ref in nocs_frames(root, "synthetic", "train"):
@@ -190,7 +190,7 @@ def centroid_reference(root: Path) -> dict:
         t = ob.points.double().mean(dim=1).numpy()
         s = np.stack([mean.get(int(c), overall) for c in ob.category]) if len(ob) else np.zeros((0, 3))
         R = np.repeat(np.eye(3)[None], len(ob), axis=0)
-        results.extend(frame_results(fb, R, t, s))
+        results.extend(frame_results(fb, ObjectPredictions(R, t, s)))
     result = evaluate(results, iou_variant="aabb")
     head = result.headline()["mean"]
     return {**{m: head[m] for m in METRICS}, **own_errors(result)}

@@ -2,7 +2,7 @@
 
 The ``compact`` network with the ``paper`` diffusion preset, trained through ``Trainer.fit()`` and the real
 DataLoader with the official augmentations on a tiny generated set, then run through the project's one
-inference path (``training.validate.predict_objects``) on its training frames with ground-truth masks. Each object is
+inference path (``MonoDiff9DPipeline.predict_objects``) on its training frames with ground-truth masks. Each object is
 scored by its own prediction, against the same network before training (same seed, same noise).
 
 The bar, and why it cannot pass by chance: untrained, the 2-step DDIM output is the initial N(0, I)
@@ -37,9 +37,9 @@ from monodiff9d.diffusion.config import preset as diffusion_preset
 from monodiff9d.geometry.rotations import geodesic_angle, project_to_so3, y_axis_angle
 from monodiff9d.geometry.symmetry import is_y_symmetric
 from monodiff9d.model.config import ModelConfig
+from monodiff9d.pipeline import MonoDiff9DPipeline
 from monodiff9d.training.config import DataConfig, OptimConfig, TrainConfig
 from monodiff9d.training.trainer import Trainer
-from monodiff9d.training.validate import predict_objects
 
 STEPS = 300
 
@@ -53,7 +53,8 @@ def object_errors(trainer: Trainer, root) -> dict[str, float]:
     cm, deg, size_cm = [], [], []
     for fb in loader:
         ob = fb.objects
-        R, t, s = predict_objects(trainer.net, trainer.cfg.diffusion, ob.rgb, ob.points, ob.category, gen)
+        pred = MonoDiff9DPipeline(trainer.net, trainer.cfg.diffusion).predict_objects(ob, gen)
+        R, t, s = pred.rotation, pred.translation, pred.size
         R = project_to_so3(torch.from_numpy(R)).numpy()
         for k in range(len(ob)):
             fs = fb.frames[int(ob.frame[k])]

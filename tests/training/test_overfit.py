@@ -20,9 +20,9 @@ from monodiff9d.diffusion.config import preset as diffusion_preset
 from monodiff9d.geometry.rotations import geodesic_angle, y_axis_angle
 from monodiff9d.geometry.symmetry import is_y_symmetric
 from monodiff9d.model.config import ModelConfig
+from monodiff9d.pipeline import MonoDiff9DPipeline
 from monodiff9d.training.config import DataConfig, OptimConfig, TrainConfig
 from monodiff9d.training.trainer import Trainer, build_training_datasets
-from monodiff9d.training.validate import predict_objects
 
 STEPS = 300
 
@@ -46,9 +46,8 @@ def test_compact_model_overfits_a_tiny_generated_set(tiny_synth, tmp_path):
     assert np.mean(losses[-20:]) < np.mean(losses[:10]) / 10
 
     clean = collate_objects(objects)
-    R, t, s = predict_objects(
-        trainer.net, cfg.diffusion, clean.rgb, clean.points, clean.category, torch.Generator().manual_seed(0)
-    )
+    pred = MonoDiff9DPipeline(trainer.net, cfg.diffusion).predict_objects(clean, torch.Generator().manual_seed(0))
+    R, t, s = pred.rotation, pred.translation, pred.size
     R_gt, t_gt = clean.rotation.double().numpy(), clean.translation.double().numpy()
     for k in range(len(objects)):
         name = category(int(clean.category[k])).name

@@ -82,6 +82,14 @@ def test_checkpoint_loads_as_weights_and_validation_logs(tiny_synth, tmp_path):
     rows = list(csv.DictReader((tmp_path / "v/val_log.csv").open()))
     assert rows[0]["step"] == "2" and "IoU25" in rows[0] and 0.0 <= float(rows[0]["10cm"]) <= 1.0
     assert any((tmp_path / "v/tensorboard").iterdir())
+    # The finished run exports the inference weights with the diffusion config it was trained with.
+    from monodiff9d.pipeline import MonoDiff9DPipeline
+
+    pipe = MonoDiff9DPipeline.from_pretrained(tmp_path / "v/model.pt")
+    assert pipe.diffusion == cfg.diffusion and pipe.model.config == cfg.model
+    assert pipe.provenance["steps"] == 2 and pipe.provenance["train_config"]["seed"] == cfg.seed
+    for k, v in net.state_dict().items():
+        torch.testing.assert_close(pipe.model.state_dict()[k], v)
 
 
 def test_regression_twin_trains(tiny_synth, tmp_path):

@@ -6,6 +6,7 @@ import argparse
 import time
 from pathlib import Path
 
+from monodiff9d.diffusion.config import preset as diffusion_preset
 from monodiff9d.model.checkpoint import FORMAT, save_checkpoint
 from monodiff9d.model.config import ModelConfig
 from monodiff9d.model.official import build_meta_model, load_official_checkpoint, official_to_ours
@@ -42,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
     # adopts the loaded tensors, so no second 1.6 GB copy is made.
     model = build_meta_model(config)
     model.load_state_dict(ours, strict=True, assign=True)
-    save_checkpoint(dst, model)
+    # The official sampler: the paper diffusion preset (epsilon, linear schedule, DDIM 2 steps from t = 500).
+    save_checkpoint(dst, model, diffusion=diffusion_preset("paper").to_dict(), provenance={"converted_from": str(src)})
     n_params = model.num_parameters()
     print(
         f"converted {src} -> {dst}: {len(official)} official entries, {len(official) - len(ours)} unused "

@@ -67,7 +67,7 @@ from monodiff9d.data.samples import (
     normalize_rgb,
     object_labels,
 )
-from monodiff9d.data.sources import DepthSource, MaskSource, SensorDepth
+from monodiff9d.data.sources import DepthSource, Detection, MaskSource, SensorDepth
 from monodiff9d.geometry.camera import Intrinsics
 
 DEFAULT_SAMPLE = SampleConfig()
@@ -445,42 +445,70 @@ class TestDataset(Dataset):
         rgb = ref.read_color()
         intr = ref.read_intrinsics()
         dets = self.masks(ref, rgb)
-        summaries = tuple(DetectionSummary(d.class_id, d.score, d.box, d.gt_index) for d in dets)
-        if not dets:
-            return FrameSamples(ref.key, intr, (), summaries, ((-1, f"{self.masks.name}: no objects"),), gt, **shape)
-        depth = self.depth(ref, rgb, intr)
-        seeds = np.random.SeedSequence(self.seed, spawn_key=(int(index),)).spawn(len(dets))
-        objects, skipped = [], []
-        for j, (d, ss) in enumerate(zip(dets, seeds, strict=True)):
-            try:
-                crop = crop_object(
-                    rgb,
-                    depth,
-                    d.mask,
-                    d.box,
-                    intr,
-                    np.random.default_rng(ss),
-                    self.sample,
-                    min_points=self.sample.min_points,
-                )
-            except UnusableObject as e:
-                skipped.append((j, str(e)))
-                continue
-            objects.append(
-                ObjectSample(
-                    rgb=normalize_rgb(crop.rgb),
-                    points=crop.points,
-                    category=d.class_id,
-                    frame_key=ref.key,
-                    index=j,
-                    score=d.score,
-                    window=crop.window,
-                    pixels=crop.pixels,
-                )
+        depth = self.depth(ref, rgb, intr) if dets else None  # no depth estimate for a frame without objects
+        return frame_samples(ref.key, rgb, intr, dets, depth, self.sample, self.seed, int(index), gt, self.masks.name)
+
+
+def frame_samples(
+    key: str,
+    rgb: np.ndarray,
+    intrinsics: Intrinsics,
+    detections: Sequence[Detection],
+    depth: np.ndarray | None,
+    sample: SampleConfig = DEFAULT_SAMPLE,
+    seed: int = 0,
+    index: int = 0,
+    ground_truth: GroundTruth | None = None,
+    mask_source: str = "masks",
+) -> FrameSamples:
+    """The network inputs of every detection of one frame (the test-time half of the data path, shared by
+    :class:`TestDataset` and :class:`monodiff9d.pipeline.MonoDiff9DPipeline`).
+
+    Args:
+        key: the frame's name.
+        rgb: (H, W, 3) uint8.
+        intrinsics: the frame's camera.
+        detections: the objects (class, score, box, mask).
+        depth: (H, W) float32 metres (0 = no depth); may be None only when there are no detections.
+        sample: crop / point settings.
+        seed, index: the point draws of detection j come from ``SeedSequence(seed, spawn_key=(index,))``'s j-th
+            child, so a frame gives the same points wherever it is processed.
+        ground_truth: the frame's labels, carried along for evaluation.
+        mask_source: named in the skip reason of a frame without detections.
+    """
+    shape = {"crop_size": sample.crop_size, "num_points": sample.num_points}
+    summaries = tuple(DetectionSummary(d.class_id, d.score, d.box, d.gt_index) for d in detections)
+    if not detections:
+        return FrameSamples(
+            key, intrinsics, (), summaries, ((-1, f"{mask_source}: no objects"),), ground_truth, **shape
+        )
+    if depth is None:
+        raise ValueError(f"{key}: a depth map is needed for the {len(detections)} detection(s)")
+    seeds = np.random.SeedSequence(seed, spawn_key=(int(index),)).spawn(len(detections))
+    objects, skipped = [], []
+    for j, (d, ss) in enumerate(zip(detections, seeds, strict=True)):
+        try:
+            crop = crop_object(
+                rgb, depth, d.mask, d.box, intrinsics, np.random.default_rng(ss), sample, min_points=sample.min_points
             )
-        if not objects:
-            skipped.append((-1, "no usable object"))
-        return FrameSamples(ref.key, intr, tuple(objects), summaries, tuple(skipped), gt, **shape)
+        except UnusableObject as e:
+            skipped.append((j, str(e)))
+            continue
+        objects.append(
+            ObjectSample(
+                rgb=normalize_rgb(crop.rgb),
+                points=crop.points,
+                category=d.class_id,
+                frame_key=key,
+                index=j,
+                score=d.score,
+                window=crop.window,
+                pixels=crop.pixels,
+            )
+        )
+    if not objects:
+        skipped.append((-1, "no usable object"))
+    return FrameSamples(key, intrinsics, tuple(objects), summaries, tuple(skipped), ground_truth, **shape)
 
 
 def collate_frames(items: Sequence[FrameSamples]) -> FrameBatch:

@@ -25,7 +25,7 @@ its config (plus the seed of the ``torch.Generator`` passed in). The presets:
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 from types import MappingProxyType
 from typing import Literal
 
@@ -167,6 +167,27 @@ class DiffusionConfig:
     def replace(self, **changes: object) -> DiffusionConfig:
         """A copy with some fields changed (validated again)."""
         return replace(self, **changes)  # type: ignore[arg-type]
+
+    def to_dict(self) -> dict[str, object]:
+        """The fields as a plain dict (what configs and checkpoints store)."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, object], source: str = "diffusion") -> DiffusionConfig:
+        """From a plain dict: a stored :meth:`to_dict`, or ``{'preset': NAME, **overrides}`` as configs write it.
+
+        Raises:
+            ValueError: unknown keys (named, with ``source``) or invalid values.
+        """
+        d = dict(d)
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known - {"preset"})
+        if unknown:
+            raise ValueError(f"{source}: unknown diffusion key(s) {unknown}; expected some of {sorted(known)}")
+        try:
+            return preset(str(d.pop("preset", "paper")), **d)
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{source}: {e}") from e
 
 
 _PAPER = DiffusionConfig(

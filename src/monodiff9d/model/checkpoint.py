@@ -1,4 +1,6 @@
-"""Our weights file: ``{'model': state_dict, 'config': asdict(ModelConfig), 'format', 'version'}``.
+"""Our weights file: ``{'model': state_dict, 'config': asdict(ModelConfig), 'format', 'version'}``, and optionally
+``'diffusion'`` (the :class:`~monodiff9d.diffusion.config.DiffusionConfig` the model was trained with, as a dict: how
+to sample it) and ``'provenance'`` (how it was made: steps, seed, git commit, the training config).
 
 Written with ``torch.save`` to a temporary file in the target folder, then ``os.replace`` (a reader
 never sees half a file); read with ``torch.load(weights_only=True)`` (no code runs on load).
@@ -56,30 +58,52 @@ def safe_torch_load(
         raise ValueError(f"{path}: not a loadable checkpoint with weights_only=True ({type(e).__name__}: {e})") from e
 
 
-def checkpoint_dict(state_dict: Mapping[str, torch.Tensor], config: ModelConfig) -> dict[str, Any]:
-    """The object stored in a weights file."""
-    return {
+def checkpoint_dict(
+    state_dict: Mapping[str, torch.Tensor],
+    config: ModelConfig,
+    diffusion: Mapping[str, Any] | None = None,
+    provenance: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The object stored in a weights file (``diffusion``/``provenance`` only when given)."""
+    obj: dict[str, Any] = {
         "model": dict(state_dict),
         "config": config.to_dict(),
         "format": FORMAT,
         "version": monodiff9d.__version__,
     }
+    if diffusion is not None:
+        obj["diffusion"] = dict(diffusion)
+    if provenance is not None:
+        obj["provenance"] = dict(provenance)
+    return obj
 
 
-def save_weights(path: str | os.PathLike[str], state_dict: Mapping[str, torch.Tensor], config: ModelConfig) -> None:
+def save_weights(
+    path: str | os.PathLike[str],
+    state_dict: Mapping[str, torch.Tensor],
+    config: ModelConfig,
+    diffusion: Mapping[str, Any] | None = None,
+    provenance: Mapping[str, Any] | None = None,
+) -> None:
     """Write a weights file atomically (temporary file in the same folder, then ``os.replace``)."""
-    atomic_torch_save(checkpoint_dict(state_dict, config), path)
+    atomic_torch_save(checkpoint_dict(state_dict, config, diffusion, provenance), path)
 
 
-def save_checkpoint(path: str | os.PathLike[str], model: torch.nn.Module) -> None:
+def save_checkpoint(
+    path: str | os.PathLike[str],
+    model: torch.nn.Module,
+    diffusion: Mapping[str, Any] | None = None,
+    provenance: Mapping[str, Any] | None = None,
+) -> None:
     """Save a :class:`~monodiff9d.model.network.MonoDiff9DNet` (its ``config`` and ``state_dict``)."""
-    save_weights(path, model.state_dict(), model.config)
+    save_weights(path, model.state_dict(), model.config, diffusion, provenance)
 
 
 def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Load and validate a weights file (or the weights of a training checkpoint).
 
-    Returns ``{'model', 'config' (a ModelConfig), 'format', 'version', ...}``.
+    Returns ``{'model', 'config' (a ModelConfig), 'diffusion' (a dict, or None when the file has none), 'format',
+    'version', ...}``.
     """
     obj = safe_torch_load(path)
     if not isinstance(obj, Mapping) or obj.get("format") not in (FORMAT, TRAIN_FORMAT):
@@ -90,10 +114,14 @@ def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
         if not isinstance(obj.get(key), Mapping):
             raise ValueError(f"{path}: field {key!r} is missing or not a dict")
     config = obj["config"]
+    diffusion = obj.get("diffusion")
     # A training checkpoint stores the whole training config; the network's part is under 'model'.
     if obj["format"] == TRAIN_FORMAT:
+        diffusion = config.get("diffusion", diffusion)
         config = config.get("model", config)
-    return {**obj, "config": ModelConfig.from_dict(config)}
+    if diffusion is not None and not isinstance(diffusion, Mapping):
+        raise ValueError(f"{path}: field 'diffusion' is not a dict")
+    return {**obj, "config": ModelConfig.from_dict(config), "diffusion": diffusion}
 
 
 def load_checkpoint(path: str | os.PathLike[str], device: torch.device | str = "cpu") -> torch.nn.Module:

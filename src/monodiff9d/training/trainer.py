@@ -51,6 +51,7 @@ from monodiff9d.diffusion.loss import noise_loss, training_targets
 from monodiff9d.diffusion.schedule import make_train_scheduler
 from monodiff9d.evaluation.metrics import EvaluationResult
 from monodiff9d.model.backbones import load_pretrained_backbone
+from monodiff9d.model.checkpoint import git_commit, save_checkpoint
 from monodiff9d.model.network import MonoDiff9DNet
 from monodiff9d.model.pose import pack_pose
 from monodiff9d.training.checkpoint import (
@@ -283,6 +284,20 @@ class Trainer:
         save_training_checkpoint(ck_dir / "last.pt", **kw)
         return path
 
+    def export(self, path: str | Path | None = None) -> Path:
+        """Write the inference weights file (default ``out_dir/model.pt``): the network, the diffusion config it
+        samples with and its provenance (steps, seed, git commit, the training config), without the optimiser
+        state; what :meth:`monodiff9d.pipeline.MonoDiff9DPipeline.from_pretrained` and ``predict`` load."""
+        path = Path(path) if path is not None else self.out_dir / "model.pt"
+        provenance = {
+            "steps": self.step,
+            "seed": self.cfg.seed,
+            "git_commit": git_commit(),
+            "train_config": self.cfg.to_dict(),
+        }
+        save_checkpoint(path, self.net, diffusion=self.cfg.diffusion.to_dict(), provenance=provenance)
+        return path
+
     # --- one step --------------------------------------------------------------------------------
     def train_step(self, batch: ObjectBatch) -> float:
         """One optimisation step on ``batch`` (with labels); returns the (all-reduced) loss."""
@@ -397,6 +412,8 @@ class Trainer:
                             for k, v in head.items():
                                 writer.add_scalar(f"val/{k}", v, self.step)
                 barrier(self.info)
+            if main and self.step >= cfg.max_steps:
+                self.export()
         finally:
             if bar is not None:
                 bar.close()

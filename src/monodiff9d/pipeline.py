@@ -1,0 +1,574 @@
+"""The inference pipeline: image(s) + intrinsics -> the 9D pose of every object, the project's one inference path.
+
+:class:`MonoDiff9DPipeline` chains the paper's test-time steps (Sec. III): instance masks (a segmenter, or masks
+given per call), metric depth (a monocular estimator, or a depth map given per call), the per-object samples of
+:func:`monodiff9d.data.loaders.frame_samples` (the masked 192x192 crop and 1024 back-projected points), the
+condition encoder, and DDIM sampling of ``(s, t, R)`` (:func:`monodiff9d.diffusion.sampling.sample_poses`),
+or the regression head for a ``diffusion=False`` model. Training validation, ``monodiff9d evaluate`` and
+``monodiff9d predict`` all call :meth:`MonoDiff9DPipeline.predict_objects`; nothing else samples poses.
+
+Example::
+
+    from monodiff9d.pipeline import MonoDiff9DPipeline
+    pipe = MonoDiff9DPipeline.from_pretrained("runs/compact/model.pt", depth="synthetic-trained",
+                                              segmenter="synthetic-trained")
+    out = pipe("frame_color.png", (591.0125, 590.16775, 322.525, 244.11084))
+    for obj in out.objects:
+        print(obj.name, obj.score, obj.translation, obj.size)  # metres, camera frame
+
+Poses follow the NOCS convention: ``p_cam = R @ (size * p_box) + t`` for the unit box, and
+``srt[:3, :3] = ||size|| * R``, ``srt[:3, 3] = t`` as in the NOCS results files.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from monodiff9d.data.batch import ObjectBatch
+from monodiff9d.data.categories import category as category_info
+from monodiff9d.data.io import read_color
+from monodiff9d.data.loaders import DEFAULT_SAMPLE, FrameBatch, collate_frames, frame_samples
+from monodiff9d.data.samples import SampleConfig
+from monodiff9d.data.sources import Detection
+from monodiff9d.diffusion.config import DiffusionConfig
+from monodiff9d.diffusion.config import preset as diffusion_preset
+from monodiff9d.diffusion.sampling import sample_poses
+from monodiff9d.diffusion.schedule import make_sampling_scheduler
+from monodiff9d.evaluation.results import ImageResult
+from monodiff9d.geometry.boxes import box_corners
+from monodiff9d.geometry.camera import Intrinsics
+from monodiff9d.geometry.rotations import project_to_so3
+from monodiff9d.geometry.transforms import compose_srt
+from monodiff9d.model.pose import unpack_pose
+from monodiff9d.perception.base import Instance, check_depth_output
+
+ImageLike = Any  # (H, W, 3) uint8 array, PIL image, or a path
+IntrinsicsLike = Any  # Intrinsics, (fx, fy, cx, cy), or a (3, 3) matrix
+
+
+# ----------------------------------------------------------------------------------------------
+# Outputs.
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PoseSpread:
+    """How much the K hypotheses of one object disagree (only when K > 1).
+
+    Attributes:
+        rotation_deg: mean angle of the hypotheses to the aggregate (the y-axis angle for symmetric objects).
+        translation_m: RMS distance of the translations to their mean, metres.
+        size_m: RMS distance of the sizes to their mean, metres.
+    """
+
+    rotation_deg: float
+    translation_m: float
+    size_m: float
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectPose:
+    """The 9D pose of one detected object.
+
+    Attributes:
+        category: NOCS class id 1..6.
+        score: the detection's confidence.
+        rotation: (3, 3) float64 object-to-camera rotation (in SO(3) unless the diffusion config turns the
+            projection off, as the paper preset does for parity).
+        translation: (3,) float64 box centre, metres, camera frame.
+        size: (3,) float64 metric box extents (x, y, z of the object frame), metres.
+        box: the detection's 2D box ``(y1, x1, y2, x2)``, pixels, exclusive ends.
+        detection: the detection's index in the image's detection list.
+        spread: the hypotheses' disagreement (None for K = 1).
+    """
+
+    category: int
+    score: float
+    rotation: np.ndarray
+    translation: np.ndarray
+    size: np.ndarray
+    box: tuple[int, int, int, int]
+    detection: int
+    spread: PoseSpread | None = None
+
+    @property
+    def name(self) -> str:
+        return category_info(self.category).name
+
+    @property
+    def scale(self) -> float:
+        """``||size||``, the NOCS scale (the diagonal of the box), metres."""
+        return float(np.linalg.norm(self.size))
+
+    @property
+    def srt(self) -> np.ndarray:
+        """(4, 4) the NOCS results ``RT``: ``[:3, :3] = scale * R``, ``[:3, 3] = t``."""
+        return compose_srt(self.rotation, self.translation, self.scale)
+
+    @property
+    def corners(self) -> np.ndarray:
+        """(8, 3) the box corners, metres, camera frame (the NOCS corner order)."""
+        return box_corners(self.size) @ self.rotation.T + self.translation
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: lists of floats, metres, camera frame."""
+        d: dict[str, Any] = {
+            "category": self.name,
+            "category_id": self.category,
+            "score": self.score,
+            "rotation": self.rotation.tolist(),
+            "translation_m": self.translation.tolist(),
+            "size_m": self.size.tolist(),
+            "sRT": self.srt.tolist(),
+            "corners_m": self.corners.tolist(),
+            "box_yxyx": list(self.box),
+            "detection": self.detection,
+        }
+        if self.spread is not None:
+            d["spread"] = {
+                "rotation_deg": self.spread.rotation_deg,
+                "translation_m": self.spread.translation_m,
+                "size_m": self.spread.size_m,
+            }
+        return d
+
+
+@dataclass(frozen=True, eq=False)
+class PoseOutput:
+    """The poses of one image.
+
+    Attributes:
+        objects: one :class:`ObjectPose` per usable detection, in detection order.
+        intrinsics: the camera.
+        skipped: ``(detection index, reason)`` of each detection without a pose (too few valid depth pixels);
+            ``(-1, reason)`` when the image had none at all.
+        num_detections: how many objects the masks held.
+        key: the image's name (its path, or ``image_<i>``).
+    """
+
+    objects: tuple[ObjectPose, ...]
+    intrinsics: Intrinsics
+    skipped: tuple[tuple[int, str], ...] = ()
+    num_detections: int = 0
+    key: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        c = self.intrinsics
+        return {
+            "image": self.key,
+            "intrinsics": {"fx": c.fx, "fy": c.fy, "cx": c.cx, "cy": c.cy, "width": c.width, "height": c.height},
+            "num_detections": self.num_detections,
+            "objects": [o.to_dict() for o in self.objects],
+            "skipped": [{"detection": j, "reason": r} for j, r in self.skipped],
+            "units": "metres, camera frame (x right, y down, z forward); p_cam = R @ p_obj + t",
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectPredictions:
+    """Poses of B objects, float64 numpy: ``rotation (B, 3, 3)``, ``translation (B, 3)`` metres camera frame,
+    ``size (B, 3)`` metres; ``spread (B, 3)`` (rotation deg, translation m, size m) when K > 1, else None."""
+
+    rotation: np.ndarray
+    translation: np.ndarray
+    size: np.ndarray
+    spread: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return int(self.rotation.shape[0])
+
+
+# ----------------------------------------------------------------------------------------------
+# Input coercion.
+# ----------------------------------------------------------------------------------------------
+
+
+def as_rgb(image: ImageLike, what: str = "image") -> np.ndarray:
+    """An ``(H, W, 3) uint8`` RGB array from an array, a PIL image or a path (PNG/JPEG).
+
+    Raises:
+        ValueError / FileNotFoundError: naming ``what`` and what was expected.
+    """
+    if isinstance(image, str | os.PathLike):
+        return read_color(image)
+    if hasattr(image, "convert") and hasattr(image, "size"):  # a PIL image
+        image = np.asarray(image.convert("RGB"))
+    a = np.asarray(image)
+    if a.ndim == 3 and a.shape[2] == 4:
+        a = a[..., :3]
+    if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8 or min(a.shape[:2]) < 1:
+        raise ValueError(f"{what}: expected an (H, W, 3) uint8 RGB image, got {a.dtype} shape {a.shape}")
+    return np.ascontiguousarray(a)
+
+
+def as_intrinsics(intrinsics: IntrinsicsLike, image_hw: tuple[int, int], what: str = "intrinsics") -> Intrinsics:
+    """:class:`Intrinsics` for an image of ``image_hw``: from an Intrinsics (its size must match), a
+    ``(fx, fy, cx, cy)`` sequence or a (3, 3) camera matrix (both take the image's size)."""
+    h, w = int(image_hw[0]), int(image_hw[1])
+    if isinstance(intrinsics, Intrinsics):
+        if (intrinsics.height, intrinsics.width) != (h, w):
+            raise ValueError(
+                f"{what}: the camera is for {intrinsics.width}x{intrinsics.height} images but the image is {w}x{h} "
+                "(resize the image, or scale the intrinsics with Intrinsics.scaled)"
+            )
+        return intrinsics
+    a = np.asarray(intrinsics, dtype=np.float64)
+    if a.shape == (3, 3):
+        K = a
+    elif a.shape == (4,):
+        K = np.array([[a[0], 0.0, a[2]], [0.0, a[1], a[3]], [0.0, 0.0, 1.0]])
+    else:
+        raise ValueError(f"{what}: expected Intrinsics, (fx, fy, cx, cy) or a (3, 3) matrix, got shape {a.shape}")
+    if not np.all(np.isfinite(K)):
+        raise ValueError(f"{what}: non-finite values {K.tolist()}")
+    try:
+        return Intrinsics.from_matrix(K, w, h)
+    except ValueError as e:
+        raise ValueError(f"{what}: {e}") from e
+
+
+def _detections(masks: Sequence[Instance], image_hw: tuple[int, int], what: str) -> list[Detection]:
+    dets = []
+    for j, inst in enumerate(masks):
+        if not isinstance(inst, Instance):
+            raise ValueError(f"{what}[{j}]: expected a monodiff9d.perception.Instance, got {type(inst).__name__}")
+        if inst.mask.shape != tuple(image_hw):
+            raise ValueError(f"{what}[{j}]: mask shape {inst.mask.shape} differs from the image's {tuple(image_hw)}")
+        dets.append(Detection(inst.category, inst.score, inst.box, inst.mask))
+    return dets
+
+
+def _resolve(kind: str, value: Any, options: Mapping[str, Any] | None) -> Any:
+    """A perception backend from a registry name (with its options) or an object used as it is."""
+    if value is None or not isinstance(value, str):
+        if options:
+            raise ValueError(f"{kind}_options: given for a {kind} that is not a registry name")
+        return value
+    from monodiff9d.perception import registry  # the backends import heavy libraries only when built
+
+    build = registry.depth_estimator if kind == "depth" else registry.segmenter
+    return build(value, **dict(options or {}))
+
+
+# ----------------------------------------------------------------------------------------------
+# The pipeline.
+# ----------------------------------------------------------------------------------------------
+
+
+class MonoDiff9DPipeline:
+    """Model + diffusion config + (optional) depth estimator and segmenter.
+
+    Args:
+        model: a :class:`~monodiff9d.model.network.MonoDiff9DNet` (any device).
+        diffusion: how to sample it (the config it was trained with).
+        depth: a :class:`~monodiff9d.perception.base.DepthEstimator`, a registry name (``"dinov2-dpt"``,
+            ``"synthetic-trained"``, ...; options in ``depth_options``) or None (depth then comes per call).
+        segmenter: a :class:`~monodiff9d.perception.base.Segmenter`, a registry name or None (masks per call).
+        sample: crop / point settings (must match the model's training: 192 px, 1024 points by default).
+        point_seed: seeds the point draws (image ``i`` of a call, detection ``j``); with the sampling generator's
+            seed it makes every output reproducible.
+        min_score: detections below this score are dropped before pose estimation.
+    """
+
+    def __init__(
+        self,
+        model: torch.nn.Module,
+        diffusion: DiffusionConfig,
+        *,
+        depth: Any = None,
+        segmenter: Any = None,
+        depth_options: Mapping[str, Any] | None = None,
+        segmenter_options: Mapping[str, Any] | None = None,
+        sample: SampleConfig = DEFAULT_SAMPLE,
+        point_seed: int = 0,
+        min_score: float = 0.0,
+    ) -> None:
+        if not isinstance(diffusion, DiffusionConfig):
+            raise TypeError(f"diffusion: expected a DiffusionConfig, got {type(diffusion).__name__}")
+        self.model = model
+        self.diffusion = diffusion
+        self.depth = _resolve("depth", depth, depth_options)
+        self.segmenter = _resolve("segmenter", segmenter, segmenter_options)
+        self.sample = sample
+        self.point_seed = int(point_seed)
+        self.min_score = float(min_score)
+        self._schedulers: dict[int, Any] = {}
+
+    # --- construction -----------------------------------------------------------------------------
+    @classmethod
+    def from_pretrained(
+        cls,
+        checkpoint: str | os.PathLike[str],
+        *,
+        depth: Any = None,
+        segmenter: Any = None,
+        device: torch.device | str | None = None,
+        diffusion: DiffusionConfig | None = None,
+        **kwargs: Any,
+    ) -> MonoDiff9DPipeline:
+        """Load a weights file (``train``'s ``model.pt``, ``convert-official``'s output) or a training
+        checkpoint (``checkpoints/last.pt``), safely (``weights_only``).
+
+        The diffusion config is the one stored with the weights (the run's); ``diffusion`` overrides it. A file
+        without one (an older weights file) samples with the ``paper`` preset, the official sampler.
+        ``device``: None picks CUDA when available, else the CPU. Other keywords go to the constructor.
+        """
+        from monodiff9d.model.checkpoint import read_checkpoint
+        from monodiff9d.model.network import MonoDiff9DNet
+
+        ck = read_checkpoint(checkpoint)
+        if diffusion is None:
+            stored = ck.get("diffusion")
+            diffusion = DiffusionConfig.from_dict(stored, f"{checkpoint}: diffusion") if stored else None
+            diffusion = diffusion or diffusion_preset("paper")
+        with torch.device("meta"):
+            model = MonoDiff9DNet(ck["config"])
+        try:
+            model.load_state_dict(ck["model"], strict=True, assign=True)
+        except RuntimeError as e:
+            raise ValueError(f"{checkpoint}: the weights do not fit the network its config describes ({e})") from e
+        if device is None:
+            device = "cuda" if torch.cuda.is_available() else "cpu"
+        pipe = cls(model.eval(), diffusion, depth=depth, segmenter=segmenter, **kwargs)
+        pipe.provenance = dict(ck.get("provenance") or {})
+        return pipe.to(device)
+
+    provenance: dict[str, Any] = {}  # noqa: RUF012 - replaced per instance by from_pretrained; read-only default
+
+    @property
+    def device(self) -> torch.device:
+        p = next(self.model.parameters(), None)
+        return p.device if p is not None else torch.device("cpu")
+
+    def to(self, device: torch.device | str) -> MonoDiff9DPipeline:
+        """Move the pose model to ``device`` (perception backends keep their own device option)."""
+        self.model.to(device)
+        return self
+
+    def _scheduler(self, steps: int) -> Any:
+        if steps not in self._schedulers:
+            self._schedulers[steps] = make_sampling_scheduler(self.diffusion, steps)
+        return self._schedulers[steps]
+
+    def _generator(self, generator: torch.Generator | None) -> torch.Generator:
+        if generator is None:
+            # Reproducible by default: the same inputs give the same poses.
+            return torch.Generator(device=self.device).manual_seed(0)
+        if not isinstance(generator, torch.Generator):
+            raise ValueError(f"generator: expected a torch.Generator or None, got {type(generator).__name__}")
+        if torch.device(generator.device).type != self.device.type:
+            raise ValueError(f"generator: on {generator.device}, the model on {self.device}; make it on the model's")
+        return generator
+
+    # --- the core: objects -> poses ----------------------------------------------------------------
+    @torch.no_grad()
+    def predict_objects(
+        self,
+        objects: ObjectBatch,
+        generator: torch.Generator | None = None,
+        *,
+        num_inference_steps: int | None = None,
+        num_hypotheses: int | None = None,
+    ) -> ObjectPredictions:
+        """Poses of a batch of object samples (all in one network pass per DDIM step).
+
+        Args:
+            objects: ``rgb (B, 3, S, S)``, ``points (B, N, 3)`` metres camera frame, ``category (B,)``.
+            generator: the initial noise (on the model's device); None: a fresh one seeded 0.
+            num_inference_steps: DDIM steps S (default: the diffusion config's, 2 in the paper).
+            num_hypotheses: K samples per object, aggregated (default: the config's, 1 in the paper).
+        """
+        model = self.model
+        model.eval()
+        device = self.device
+        if len(objects) == 0:
+            z = np.zeros((0, 3))
+            return ObjectPredictions(np.zeros((0, 3, 3)), z, z.copy())
+        rgb, points, cats = objects.rgb.to(device), objects.points.to(device), objects.category.to(device)
+        cond = model.encode(rgb, points)
+        spread = None
+        if model.config.diffusion:
+            steps = self.diffusion.sampling_steps if num_inference_steps is None else int(num_inference_steps)
+            out = sample_poses(
+                model,
+                cond,
+                self._scheduler(steps),
+                self.diffusion,
+                self._generator(generator),
+                num_hypotheses=num_hypotheses,
+                categories=cats,
+            )
+            R, t, s = out.rotation, out.translation, out.size
+            if out.num_hypotheses > 1:
+                spread = torch.stack([out.rotation_spread_deg, out.translation_std, out.size_std], dim=-1)
+                spread = spread.double().cpu().numpy()
+        else:
+            s, t_rel, R = unpack_pose(model.regress(cond) * self.diffusion.pose_scale(cond.centroid.device))
+            t = t_rel + cond.centroid
+            R = project_to_so3(R) if self.diffusion.project_rotation else R
+        return ObjectPredictions(R.double().cpu().numpy(), t.double().cpu().numpy(), s.double().cpu().numpy(), spread)
+
+    # --- frames (datasets): the evaluation path -----------------------------------------------------
+    def predict_frames(
+        self,
+        batches: Iterable[FrameBatch],
+        generator: torch.Generator | None = None,
+        *,
+        num_inference_steps: int | None = None,
+        num_hypotheses: int | None = None,
+    ) -> list[ImageResult]:
+        """NOCS results (one :class:`ImageResult` per frame, in order) for the test frames of ``batches``
+        (e.g. a :func:`~monodiff9d.data.loaders.make_test_loader`); what validation and ``evaluate`` score."""
+        gen = self._generator(generator)
+        results: list[ImageResult] = []
+        for batch in batches:
+            pred = self.predict_objects(
+                batch.objects, gen, num_inference_steps=num_inference_steps, num_hypotheses=num_hypotheses
+            )
+            results.extend(frame_results(batch, pred))
+        return results
+
+    # --- images: the user path ------------------------------------------------------------------------
+    def __call__(
+        self,
+        image: ImageLike | Sequence[ImageLike],
+        intrinsics: IntrinsicsLike | Sequence[IntrinsicsLike],
+        *,
+        masks: Sequence[Instance] | Sequence[Sequence[Instance]] | None = None,
+        depth: np.ndarray | Sequence[np.ndarray] | None = None,
+        num_inference_steps: int | None = None,
+        num_hypotheses: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> PoseOutput | list[PoseOutput]:
+        """The 9D pose of every object in one image (returns a :class:`PoseOutput`) or a list of images (a list).
+
+        Args:
+            image: (H, W, 3) uint8 RGB array, PIL image or path; or a list of them (batched together).
+            intrinsics: :class:`Intrinsics`, ``(fx, fy, cx, cy)`` or a (3, 3) matrix, pixels; one for all images
+                or one per image.
+            masks: the objects, overriding the segmenter: a list of :class:`Instance` (per image for a list).
+            depth: (H, W) metres, overriding the depth estimator (an RGB-D camera's depth; 0 = no depth).
+            num_inference_steps, num_hypotheses, generator: see :meth:`predict_objects`.
+        """
+        single = not isinstance(image, list | tuple)
+        images = [image] if single else list(image)
+        n = len(images)
+
+        def per_image(value: Any, name: str) -> list[Any]:
+            if value is None:
+                return [None] * n
+            if single:
+                return [value]
+            if not isinstance(value, list | tuple) or len(value) != n:
+                raise ValueError(f"{name}: expected a list with one entry per image ({n}), got {type(value).__name__}")
+            return list(value)
+
+        def one_camera(c: Any) -> bool:
+            return isinstance(c, Intrinsics) or np.shape(c) in ((4,), (3, 3))
+
+        per_camera = not single and isinstance(intrinsics, list | tuple) and all(one_camera(c) for c in intrinsics)
+        if per_camera and len(intrinsics) != n:
+            raise ValueError(f"intrinsics: {len(intrinsics)} cameras for {n} images")
+        intr_in = list(intrinsics) if per_camera else [intrinsics] * n
+        masks_in = per_image(masks, "masks")
+        depth_in = per_image(depth, "depth")
+
+        items = []
+        for i, img in enumerate(images):
+            key = str(img) if isinstance(img, str | os.PathLike) else f"image_{i}"
+            rgb = as_rgb(img, f"image {key}")
+            intr = as_intrinsics(intr_in[i], rgb.shape[:2], f"intrinsics of {key}")
+            if masks_in[i] is not None:
+                dets = _detections(masks_in[i], rgb.shape[:2], f"masks of {key}")
+            elif self.segmenter is not None:
+                dets = _detections(self.segmenter(rgb), rgb.shape[:2], f"segmenter output for {key}")
+            else:
+                raise ValueError("masks: none given and the pipeline has no segmenter (pass segmenter= or masks=)")
+            dets = [d for d in dets if d.score >= self.min_score]
+            d_map = None
+            if dets:
+                if depth_in[i] is not None:
+                    d_map = check_depth_output(depth_in[i], rgb.shape, f"depth of {key}")
+                elif self.depth is not None:
+                    d_map = check_depth_output(self.depth(rgb, intr), rgb.shape, getattr(self.depth, "name", "depth"))
+                else:
+                    raise ValueError("depth: none given and the pipeline has no depth estimator (pass depth=)")
+            items.append(frame_samples(key, rgb, intr, dets, d_map, self.sample, self.point_seed, i))
+        batch = collate_frames(items)
+        pred = self.predict_objects(
+            batch.objects, generator, num_inference_steps=num_inference_steps, num_hypotheses=num_hypotheses
+        )
+        outputs = _pose_outputs(batch, pred)
+        return outputs[0] if single else outputs
+
+
+def _pose_outputs(batch: FrameBatch, pred: ObjectPredictions) -> list[PoseOutput]:
+    frame_of = batch.objects.frame.cpu().numpy() if batch.objects.frame is not None else np.zeros(0, int)
+    outs = []
+    for i, fs in enumerate(batch.frames):
+        objs = []
+        for k in np.nonzero(frame_of == i)[0]:
+            j = batch.object_index[k]
+            det = fs.detections[j]
+            spread = None if pred.spread is None else PoseSpread(*(float(v) for v in pred.spread[k]))
+            objs.append(
+                ObjectPose(
+                    category=det.class_id,
+                    score=float(det.score),
+                    rotation=pred.rotation[k],
+                    translation=pred.translation[k],
+                    size=pred.size[k],
+                    box=tuple(int(v) for v in det.box),
+                    detection=int(j),
+                    spread=spread,
+                )
+            )
+        outs.append(PoseOutput(tuple(objs), fs.intrinsics, fs.skipped, len(fs.detections), fs.key))
+    return outs
+
+
+def frame_results(batch: FrameBatch, pred: ObjectPredictions) -> list[ImageResult]:
+    """One NOCS results dict per frame of ``batch``, written as the official ``test_func`` writes them:
+    ``pred_RTs[:3, :3] = R * ||s||``, ``pred_RTs[:3, 3] = t``, ``pred_scales = s / ||s||``."""
+    R, t, size = pred.rotation, pred.translation, pred.size
+    frame_of = batch.objects.frame.cpu().numpy() if batch.objects.frame is not None else np.zeros(0, int)
+    out = []
+    for i, fs in enumerate(batch.frames):
+        gt = fs.ground_truth
+        sel = np.nonzero(frame_of == i)[0]
+        det_idx = [batch.object_index[k] for k in sel]
+        scale = np.linalg.norm(size[sel], axis=-1)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            scales = size[sel] / scale[:, None]
+        d = {
+            "gt_class_ids": gt.class_ids if gt is not None else np.zeros(0, np.int64),
+            "gt_RTs": gt.poses if gt is not None else np.zeros((0, 4, 4)),
+            "gt_scales": gt.extents if gt is not None else np.zeros((0, 3)),
+            "gt_handle_visibility": gt.handle_visible.astype(np.int64) if gt is not None else np.zeros(0, np.int64),
+            "pred_class_ids": np.array([fs.detections[j].class_id for j in det_idx], dtype=np.int64),
+            "pred_RTs": compose_srt(R[sel], t[sel], scale) if sel.size else np.zeros((0, 4, 4)),
+            "pred_scales": scales,
+            "pred_scores": np.array([fs.detections[j].score for j in det_idx], dtype=np.float64),
+            "pred_bboxes": np.array([fs.detections[j].box for j in det_idx], dtype=np.int64).reshape(-1, 4),
+            "image_id": fs.key.replace("/", "_"),
+        }
+        out.append(ImageResult.from_dict(d, source=fs.key))
+    return out
+
+
+def save_pose_json(path: str | os.PathLike[str], output: PoseOutput, extra: Mapping[str, Any] | None = None) -> Path:
+    """Write ``output.to_dict()`` (plus ``extra``) as JSON, atomically."""
+    import json
+
+    from monodiff9d.data.io import atomic_write_text
+
+    d = {**output.to_dict(), **dict(extra or {})}
+    atomic_write_text(path, json.dumps(d, indent=1))
+    return Path(path)

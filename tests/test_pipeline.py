@@ -1,0 +1,210 @@
+"""MonoDiff9DPipeline: loading, the image path, and that it is the same code the evaluation runs.
+
+Real inputs: the REAL275 test frame in ``shared/data/real275`` (its RealSense depth, its ground-truth masks and the
+NOCS Mask R-CNN detections); a tiny randomly initialised network of the compact layout saved in our weights format.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from monodiff9d.data.loaders import TestDataset, make_test_loader
+from monodiff9d.data.nocs import nocs_frames
+from monodiff9d.data.sources import GroundTruthMasks, MrcnnMasks, SensorDepth
+from monodiff9d.diffusion.config import preset as diffusion_preset
+from monodiff9d.geometry.camera import REAL275
+from monodiff9d.geometry.rotations import project_to_so3
+from monodiff9d.model.checkpoint import read_checkpoint, save_checkpoint
+from monodiff9d.model.config import ModelConfig
+from monodiff9d.model.network import MonoDiff9DNet
+from monodiff9d.perception.base import Instance
+from monodiff9d.pipeline import MonoDiff9DPipeline, ObjectPredictions, as_intrinsics, frame_results
+
+TINY = {
+    "depth": 1,
+    "global_dim": 32,
+    "pose_embed_dim": 16,
+    "time_dim": 16,
+    "fusion_heads": 4,
+    "num_heads": 4,
+    "head_hidden": (32,),
+    "pointnet_widths": (16, 32),
+    "tnet_conv_widths": (16, 32),
+    "tnet_fc_widths": (16,),
+}
+
+
+def tiny_net(**kw) -> MonoDiff9DNet:
+    torch.manual_seed(0)
+    return MonoDiff9DNet(ModelConfig.preset("compact", **TINY, **kw)).eval()
+
+
+@pytest.fixture(scope="module")
+def weights(tmp_path_factory):
+    path = tmp_path_factory.mktemp("w") / "model.pt"
+    save_checkpoint(path, tiny_net(), diffusion=diffusion_preset("x0").to_dict(), provenance={"steps": 0})
+    return path
+
+
+@pytest.fixture(scope="module")
+def frame(real275_dir):
+    (ref,) = nocs_frames(real275_dir, "Real", "test", discover=True)
+    return ref
+
+
+def instances(detections) -> list[Instance]:
+    return [Instance(d.class_id, d.score, d.mask, d.box) for d in detections]
+
+
+def test_from_pretrained_reads_the_stored_diffusion_config(weights):
+    pipe = MonoDiff9DPipeline.from_pretrained(weights, device="cpu")
+    assert pipe.diffusion == diffusion_preset("x0")
+    assert pipe.provenance == {"steps": 0}
+    assert pipe.device.type == "cpu" and not pipe.model.training
+
+
+def test_a_weights_file_without_diffusion_samples_with_the_paper_preset(tmp_path):
+    path = tmp_path / "old.pt"
+    save_checkpoint(path, tiny_net())
+    assert read_checkpoint(path)["diffusion"] is None
+    assert MonoDiff9DPipeline.from_pretrained(path).diffusion == diffusion_preset("paper")
+
+
+def test_real_frame_poses_with_sensor_depth_and_mrcnn_masks(weights, frame):
+    rgb, depth = frame.read_color(), frame.read_sensor_depth()
+    dets = MrcnnMasks()(frame, rgb)
+    pipe = MonoDiff9DPipeline.from_pretrained(weights)
+    out = pipe(frame.color_path, REAL275, masks=instances(dets), depth=depth)
+    assert out.num_detections == len(dets) > 0
+    assert len(out.objects) + sum(1 for j, _ in out.skipped if j >= 0) == len(dets)
+    for o in out.objects:
+        assert o.rotation.shape == (3, 3) and o.translation.shape == (3,) and o.size.shape == (3,)
+        np.testing.assert_allclose(o.rotation @ o.rotation.T, np.eye(3), atol=1e-6)  # x0 preset projects
+        np.testing.assert_allclose(o.srt[:3, :3], o.scale * o.rotation)
+        np.testing.assert_allclose(o.corners.mean(axis=0), o.translation, atol=1e-9)
+        assert o.box == dets[o.detection].box and o.score == pytest.approx(dets[o.detection].score)
+        assert o.spread is None
+    d = out.to_dict()
+    assert d["intrinsics"]["fx"] == REAL275.fx and len(d["objects"]) == len(out.objects)
+    # Reproducible: the same call gives the same poses; another seed other ones.
+    again = pipe(rgb, REAL275, masks=instances(dets), depth=depth)
+    np.testing.assert_array_equal(again.objects[0].translation, out.objects[0].translation)
+    other = pipe(rgb, REAL275, masks=instances(dets), depth=depth, generator=torch.Generator().manual_seed(1))
+    assert not np.array_equal(other.objects[0].rotation, out.objects[0].rotation)
+
+
+def test_images_and_evaluation_share_one_inference_path(weights, frame):
+    """The image path and the dataset path (TestDataset + predict_frames, what validation and evaluate run) give
+    bit-identical NOCS results for the same frame, masks, depth and seeds."""
+    pipe = MonoDiff9DPipeline.from_pretrained(weights)
+    loader = make_test_loader(TestDataset([frame], GroundTruthMasks(), SensorDepth(), seed=0))
+    (res,) = pipe.predict_frames(loader, torch.Generator().manual_seed(0))
+
+    rgb = frame.read_color()
+    out = pipe(
+        Image.fromarray(rgb), REAL275, masks=instances(GroundTruthMasks()(frame, rgb)), depth=frame.read_sensor_depth()
+    )
+    assert len(out.objects) == len(res.pred_class_ids) > 0
+    np.testing.assert_array_equal(np.stack([o.srt for o in out.objects]), res.pred_RTs)
+    np.testing.assert_array_equal([o.category for o in out.objects], res.pred_class_ids)
+
+
+def test_hypotheses_give_a_spread_and_steps_are_honoured(weights, frame):
+    rgb, depth = frame.read_color(), frame.read_sensor_depth()
+    masks = instances(GroundTruthMasks()(frame, rgb))[:2]
+    pipe = MonoDiff9DPipeline.from_pretrained(weights)
+    out = pipe(rgb, REAL275, masks=masks, depth=depth, num_hypotheses=4)
+    assert all(o.spread is not None and o.spread.translation_m >= 0 for o in out.objects)
+    assert "spread" in out.objects[0].to_dict()
+    one = pipe(rgb, REAL275, masks=masks, depth=depth, num_inference_steps=1)
+    two = pipe(rgb, REAL275, masks=masks, depth=depth, num_inference_steps=2)
+    assert not np.array_equal(one.objects[0].translation, two.objects[0].translation)
+
+
+def test_a_list_of_images_is_batched_and_returned_in_order(weights, frame):
+    rgb, depth = frame.read_color(), frame.read_sensor_depth()
+    masks = instances(GroundTruthMasks()(frame, rgb))
+    pipe = MonoDiff9DPipeline.from_pretrained(weights)
+    outs = pipe([rgb, rgb[:, ::-1].copy()], [REAL275, REAL275], masks=[masks, masks[:1]], depth=[depth, depth])
+    assert [o.key for o in outs] == ["image_0", "image_1"]
+    assert len(outs[0].objects) == len(masks) and len(outs[1].objects) <= 1
+    assert pipe([rgb], (591.0125, 590.16775, 322.525, 244.11084), masks=[masks], depth=[depth])[0].objects
+
+
+def test_segmenter_and_depth_estimator_objects_are_used(weights, frame):
+    rgb, depth = frame.read_color(), frame.read_sensor_depth()
+    calls = []
+
+    def segmenter(image):
+        calls.append("seg")
+        return instances(GroundTruthMasks()(frame, image))
+
+    def estimator(image, intrinsics):
+        calls.append("depth")
+        assert intrinsics == REAL275
+        return depth
+
+    pipe = MonoDiff9DPipeline.from_pretrained(weights, segmenter=segmenter, depth=estimator)
+    out = pipe(rgb, REAL275)
+    assert calls == ["seg", "depth"] and len(out.objects) > 0
+    # Per-call inputs override the backends.
+    calls.clear()
+    pipe(rgb, REAL275, masks=instances(GroundTruthMasks()(frame, rgb)), depth=depth)
+    assert calls == []
+
+
+def test_regression_twin_goes_through_the_same_path(tmp_path, frame):
+    path = tmp_path / "reg.pt"
+    save_checkpoint(path, tiny_net(diffusion=False), diffusion=diffusion_preset("x0").to_dict())
+    rgb = frame.read_color()
+    out = MonoDiff9DPipeline.from_pretrained(path)(
+        rgb, REAL275, masks=instances(GroundTruthMasks()(frame, rgb)), depth=frame.read_sensor_depth()
+    )
+    assert len(out.objects) > 0 and np.isfinite(out.objects[0].translation).all()
+
+
+def test_frame_results_follow_the_official_layout(frame):
+    loader = make_test_loader(TestDataset([frame], GroundTruthMasks(), SensorDepth()))
+    (batch,) = list(loader)
+    B = len(batch.objects)
+    R = project_to_so3(torch.randn(B, 3, 3, generator=torch.Generator().manual_seed(0))).double().numpy()
+    t, s = np.random.default_rng(0).normal(size=(B, 3)), np.full((B, 3), 0.1)
+    (res,) = frame_results(batch, ObjectPredictions(R, t, s))
+    np.testing.assert_allclose(res.pred_RTs[:, :3, :3], R * np.linalg.norm(s, axis=1)[:, None, None])
+    np.testing.assert_allclose(res.pred_scales, s / np.linalg.norm(s, axis=1, keepdims=True))
+    assert len(res.gt_class_ids) == B
+
+
+def test_bad_inputs_raise_clear_errors(weights, frame, tmp_path):
+    rgb, depth = frame.read_color(), frame.read_sensor_depth()
+    masks = instances(GroundTruthMasks()(frame, rgb))
+    pipe = MonoDiff9DPipeline.from_pretrained(weights)
+    with pytest.raises(ValueError, match="no segmenter"):
+        pipe(rgb, REAL275, depth=depth)
+    with pytest.raises(ValueError, match="no depth estimator"):
+        pipe(rgb, REAL275, masks=masks)
+    with pytest.raises(ValueError, match="320x240"):
+        pipe(rgb[::2, ::2].copy(), REAL275, masks=masks, depth=depth)
+    with pytest.raises(ValueError, match="uint8"):
+        pipe(rgb.astype(np.float32), REAL275, masks=masks, depth=depth)
+    with pytest.raises(ValueError, match=r"depth of image_0: expected an \(480, 640\)"):
+        pipe(rgb, REAL275, masks=masks, depth=depth[:10])
+    with pytest.raises(ValueError, match="mask shape"):
+        pipe(rgb, REAL275, masks=[Instance(1, 1.0, np.ones((10, 10), bool))], depth=depth)
+    with pytest.raises(ValueError, match="one entry per image"):
+        pipe([rgb, rgb], REAL275, masks=[masks], depth=[depth, depth])
+    with pytest.raises(ValueError, match="intrinsics"):
+        as_intrinsics((1.0, 2.0), (480, 640))
+    with pytest.raises(ValueError, match=r"generator: expected a torch.Generator"):
+        pipe(rgb, REAL275, masks=masks, depth=depth, generator=123)
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match=r"bad\.pt"):
+        MonoDiff9DPipeline.from_pretrained(bad)
+    with pytest.raises(FileNotFoundError):
+        MonoDiff9DPipeline.from_pretrained(tmp_path / "missing.pt")
+    with pytest.raises(ValueError, match="unknown depth"):
+        MonoDiff9DPipeline.from_pretrained(weights, depth="no-such-estimator")
