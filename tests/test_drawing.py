@@ -220,6 +220,11 @@ def test_box_straddling_the_near_plane_draws_only_its_front():
     out = draw_poses(black(), [obj], K640, labels=False)
     assert np.any(out[:, 330:] != 0)
     assert not np.any(out[:, : int(K640.cx) - 2] != 0)
+    # An edge crossing the near plane is cut there, not dropped: its front part is drawn.
+    flat = DrawnObject(6, np.eye(3), [0.06, 0.0, 0.05], [0.1, 0.02, 0.2])
+    out = draw_poses(black(), [flat], K640, labels=False, axes=False)
+    p = np.array([0.01, 0.01, 0.1])  # on the edge from corner (-x, +y, +z) at z = 0.15 to (-x, +y, -z) at z = -0.05
+    assert pix(out, K640.fx * p[:2] / p[2] + [K640.cx, K640.cy]) == MUG  # a top edge (corners 2-3)
     # Centred on the optical axis, crossing the camera: no crash, a valid image.
     centred = draw_poses(black(), [DrawnObject(6, np.eye(3), [0.0, 0.0, 0.0], [0.2] * 3, score=0.5)], K640)
     assert centred.shape == (480, 640, 3) and centred.dtype == np.uint8
