@@ -36,6 +36,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from monodiff9d.data.categories import CATEGORIES, category
 from monodiff9d.data.io import atomic_write_bytes
+from monodiff9d.data.io import encode_png as _encode_png
 from monodiff9d.geometry.boxes import box_corners
 from monodiff9d.geometry.camera import Intrinsics
 
@@ -638,10 +639,7 @@ def write_ply(
 
 def encode_png(image: np.ndarray) -> bytes:
     """PNG bytes of an (H, W, 3) uint8 RGB array: fixed compression, no metadata, so deterministic."""
-    image = _image(image)
-    buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(image)).save(buf, format="PNG", compress_level=6, optimize=False)
-    return buf.getvalue()
+    return _encode_png(_image(image), compress_level=6)
 
 
 def save_png(path: str | os.PathLike[str], image: np.ndarray) -> Path:

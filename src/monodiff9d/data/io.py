@@ -136,6 +136,16 @@ def atomic_open(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
         raise
 
 
+def encode_png(arr: np.ndarray, compress_level: int = 6) -> bytes:
+    """PNG bytes of an (H, W) uint8/uint16 or (H, W, 3) uint8 array, deterministically (fixed compression,
+    no metadata: equal arrays give equal bytes)."""
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.ascontiguousarray(arr)).save(buf, format="PNG", compress_level=compress_level, optimize=False)
+    return buf.getvalue()
+
+
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
     """Write ``data`` to ``path`` atomically (:func:`atomic_open`): a reader never sees a half-written file."""
     with atomic_open(path) as f:

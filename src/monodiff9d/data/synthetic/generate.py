@@ -28,7 +28,7 @@ import numpy as np
 
 from monodiff9d.data.categories import SYNSET_NAMES
 from monodiff9d.data.frames import BACKGROUND_ID
-from monodiff9d.data.io import atomic_write_text, load_pickle, save_pickle
+from monodiff9d.data.io import atomic_write_text, encode_png, load_pickle, save_pickle
 from monodiff9d.data.samples import mask_box
 from monodiff9d.data.synthetic.config import GENERATOR_VERSION, SPLITS, SynthConfig
 from monodiff9d.data.synthetic.render import Renderer, RenderOutput
@@ -37,7 +37,6 @@ from monodiff9d.data.synthetic.writer import (
     depth_to_png_array,
     encode_label,
     encode_meta,
-    encode_png,
     frame_complete,
     nocs_to_coord_array,
     write_frame,

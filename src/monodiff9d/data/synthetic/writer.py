@@ -17,23 +17,14 @@ give byte-identical files.
 
 from __future__ import annotations
 
-import io
 import pickle
 from pathlib import Path
 
 import numpy as np
-from PIL import Image
 
 from monodiff9d.data.io import atomic_write_bytes
 
 FRAME_SUFFIXES: tuple[str, ...] = ("color.png", "depth.png", "mask.png", "coord.png", "meta.txt", "label.pkl")
-
-
-def encode_png(arr: np.ndarray, compress_level: int) -> bytes:
-    """PNG bytes of an (H, W) uint8/uint16 or (H, W, 3) uint8 array, deterministically."""
-    buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(arr)).save(buf, format="PNG", compress_level=compress_level, optimize=False)
-    return buf.getvalue()
 
 
 def depth_to_png_array(depth_m: np.ndarray) -> np.ndarray:
