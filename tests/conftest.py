@@ -1,4 +1,4 @@
-"""Shared fixtures: paths to the read-only reference data beside the checkout."""
+"""Shared fixtures: paths to the read-only reference data beside the checkout, and a tiny pose model."""
 
 from __future__ import annotations
 
@@ -26,3 +26,46 @@ def golden_dir(shared_dir: Path) -> Path:
 @pytest.fixture(scope="session")
 def real275_dir(shared_dir: Path) -> Path:
     return shared_dir / "data" / "real275"
+
+
+# A tiny randomly initialised network of the compact layout (fast), for the inference-path tests.
+TINY_MODEL = {
+    "depth": 1,
+    "global_dim": 32,
+    "pose_embed_dim": 16,
+    "time_dim": 16,
+    "fusion_heads": 4,
+    "num_heads": 4,
+    "head_hidden": (32,),
+    "pointnet_widths": (16, 32),
+    "tnet_conv_widths": (16, 32),
+    "tnet_fc_widths": (16,),
+}
+
+
+def tiny_pose_net(**overrides):
+    """The tiny network (seeded), in eval mode."""
+    import torch
+
+    from monodiff9d.model.config import ModelConfig
+    from monodiff9d.model.network import MonoDiff9DNet
+
+    torch.manual_seed(0)
+    return MonoDiff9DNet(ModelConfig.preset("compact", **TINY_MODEL, **overrides)).eval()
+
+
+@pytest.fixture(scope="session")
+def tiny_net():
+    """``tiny_net(**overrides)`` builds the tiny network (e.g. ``diffusion=False`` for the regression twin)."""
+    return tiny_pose_net
+
+
+@pytest.fixture(scope="session")
+def tiny_weights(tmp_path_factory) -> Path:
+    """A weights file of the tiny network with the x0 diffusion preset, as ``train`` exports it."""
+    from monodiff9d.diffusion.config import preset
+    from monodiff9d.model.checkpoint import save_checkpoint
+
+    path = tmp_path_factory.mktemp("weights") / "model.pt"
+    save_checkpoint(path, tiny_pose_net(), diffusion=preset("x0").to_dict(), provenance={"steps": 0})
+    return path

@@ -18,35 +18,13 @@ from monodiff9d.diffusion.config import preset as diffusion_preset
 from monodiff9d.geometry.camera import REAL275
 from monodiff9d.geometry.rotations import project_to_so3
 from monodiff9d.model.checkpoint import read_checkpoint, save_checkpoint
-from monodiff9d.model.config import ModelConfig
-from monodiff9d.model.network import MonoDiff9DNet
 from monodiff9d.perception.base import Instance
 from monodiff9d.pipeline import MonoDiff9DPipeline, ObjectPredictions, as_intrinsics, frame_results
 
-TINY = {
-    "depth": 1,
-    "global_dim": 32,
-    "pose_embed_dim": 16,
-    "time_dim": 16,
-    "fusion_heads": 4,
-    "num_heads": 4,
-    "head_hidden": (32,),
-    "pointnet_widths": (16, 32),
-    "tnet_conv_widths": (16, 32),
-    "tnet_fc_widths": (16,),
-}
-
-
-def tiny_net(**kw) -> MonoDiff9DNet:
-    torch.manual_seed(0)
-    return MonoDiff9DNet(ModelConfig.preset("compact", **TINY, **kw)).eval()
-
 
 @pytest.fixture(scope="module")
-def weights(tmp_path_factory):
-    path = tmp_path_factory.mktemp("w") / "model.pt"
-    save_checkpoint(path, tiny_net(), diffusion=diffusion_preset("x0").to_dict(), provenance={"steps": 0})
-    return path
+def weights(tiny_weights):
+    return tiny_weights
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +44,7 @@ def test_from_pretrained_reads_the_stored_diffusion_config(weights):
     assert pipe.device.type == "cpu" and not pipe.model.training
 
 
-def test_a_weights_file_without_diffusion_samples_with_the_paper_preset(tmp_path):
+def test_a_weights_file_without_diffusion_samples_with_the_paper_preset(tmp_path, tiny_net):
     path = tmp_path / "old.pt"
     save_checkpoint(path, tiny_net())
     assert read_checkpoint(path)["diffusion"] is None
@@ -156,7 +134,7 @@ def test_segmenter_and_depth_estimator_objects_are_used(weights, frame):
     assert calls == []
 
 
-def test_regression_twin_goes_through_the_same_path(tmp_path, frame):
+def test_regression_twin_goes_through_the_same_path(tmp_path, frame, tiny_net):
     path = tmp_path / "reg.pt"
     save_checkpoint(path, tiny_net(diffusion=False), diffusion=diffusion_preset("x0").to_dict())
     rgb = frame.read_color()

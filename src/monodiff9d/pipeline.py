@@ -174,7 +174,8 @@ class PoseOutput:
 @dataclass(frozen=True, eq=False)
 class ObjectPredictions:
     """Poses of B objects, float64 numpy: ``rotation (B, 3, 3)``, ``translation (B, 3)`` metres camera frame,
-    ``size (B, 3)`` metres; ``spread (B, 3)`` (rotation deg, translation m, size m) when K > 1, else None."""
+    ``size (B, 3)`` metres (non-negative: a predicted extent of -a is the same box as +a); ``spread (B, 3)``
+    (rotation deg, translation m, size m) when K > 1, else None."""
 
     rotation: np.ndarray
     translation: np.ndarray
@@ -413,7 +414,10 @@ class MonoDiff9DPipeline:
             s, t_rel, R = unpack_pose(model.regress(cond) * self.diffusion.pose_scale(cond.centroid.device))
             t = t_rel + cond.centroid
             R = project_to_so3(R) if self.diffusion.project_rotation else R
-        return ObjectPredictions(R.double().cpu().numpy(), t.double().cpu().numpy(), s.double().cpu().numpy(), spread)
+        # The box of extents s is the box of |s| (corners at +-s/2), so sizes are reported positive; IoU and every
+        # metric are unchanged by it.
+        size = s.double().abs().cpu().numpy()
+        return ObjectPredictions(R.double().cpu().numpy(), t.double().cpu().numpy(), size, spread)
 
     # --- frames (datasets): the evaluation path -----------------------------------------------------
     def predict_frames(

@@ -13,6 +13,7 @@ from monodiff9d.cli import (
     demo,
     depth,
     evaluate_results,
+    predict,
     synth,
     train,
     train_depth,
@@ -27,7 +28,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"monodiff9d {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (demo, evaluate_results, synth, data, depth, train, train_depth, train_segmenter, convert_official):
+    for module in (
+        demo,
+        predict,
+        evaluate_results,
+        synth,
+        data,
+        depth,
+        train,
+        train_depth,
+        train_segmenter,
+        convert_official,
+    ):
         module.add_parser(sub)
     return parser
 

@@ -44,7 +44,7 @@ from monodiff9d.data.samples import mask_box
 from monodiff9d.data.sources import Detection
 from monodiff9d.perception.base import Instance
 
-__all__ = ["BACKGROUND_IDS", "MaskFiles", "image_stem", "write_mask_files"]
+__all__ = ["BACKGROUND_IDS", "MaskFiles", "image_stem", "read_instance_map", "write_mask_files"]
 
 Layout = Literal["auto", "instance-map", "per-object"]
 BACKGROUND_IDS = (0, 255)
@@ -190,6 +190,39 @@ def read_categories(path: str | os.PathLike[str], allow_list: bool = True) -> di
     return out
 
 
+def read_instance_map(
+    path: str | os.PathLike[str], categories: str | os.PathLike[str], shape: tuple[int, int] | None = None
+) -> list[tuple[int, float, np.ndarray]]:
+    """(NOCS id, score, (H, W) bool mask) of each instance of an instance-id PNG (0 and 255: background) whose ids
+    ``categories`` (JSON or TXT, see :func:`read_categories`) maps to categories, in id order; files of any name.
+
+    Raises:
+        ValueError: an id in the map without a category, a listed id without pixels, a background id listed,
+            or a map whose size is not ``shape`` (H, W).
+    """
+    path, cat_path = Path(path), Path(categories)
+    imap = _read_instance_png(path)
+    if shape is not None:
+        MaskFiles._check_shape(imap.shape, (int(shape[0]), int(shape[1])), path)
+    cats = read_categories(cat_path, allow_list=False)
+    present = [int(i) for i in np.unique(imap) if int(i) not in BACKGROUND_IDS]
+    unlisted = [i for i in present if i not in cats]
+    if unlisted:
+        raise ValueError(f"{path}: instance ids {unlisted} have no category in {cat_path}")
+    out = []
+    for i in sorted(cats):
+        cid, score = cats[i]
+        if cid is None:
+            continue
+        if i in BACKGROUND_IDS:
+            raise ValueError(f"{cat_path}: id {i} is the background value of the instance map {path.name}")
+        mask = imap == i
+        if not mask.any():
+            raise ValueError(f"{path}: instance id {i} (listed in {cat_path.name}) has no pixels (empty mask)")
+        out.append((cid, score, mask))
+    return out
+
+
 class MaskFiles:
     """User-provided masks next to each image, as a :class:`~monodiff9d.data.sources.MaskSource`.
 
@@ -282,27 +315,9 @@ class MaskFiles:
         shape = (int(shape[0]), int(shape[1]))
         layout = self.resolve_layout(stem)
         cat_path = self.categories_path(stem)
-        out = []
         if layout == "instance-map":
-            path = _side(stem, self.instances)
-            imap = _read_instance_png(path)
-            self._check_shape(imap.shape, shape, path)
-            cats = read_categories(cat_path, allow_list=False)
-            present = [int(i) for i in np.unique(imap) if int(i) not in BACKGROUND_IDS]
-            unlisted = [i for i in present if i not in cats]
-            if unlisted:
-                raise ValueError(f"{path}: instance ids {unlisted} have no category in {cat_path}")
-            for i in sorted(cats):
-                cid, score = cats[i]
-                if cid is None:
-                    continue
-                if i in BACKGROUND_IDS:
-                    raise ValueError(f"{cat_path}: id {i} is the background value of the instance map {path.name}")
-                mask = imap == i
-                if not mask.any():
-                    raise ValueError(f"{path}: instance id {i} (listed in {cat_path.name}) has no pixels (empty mask)")
-                out.append((cid, score, mask))
-            return out
+            return read_instance_map(_side(stem, self.instances), cat_path, shape)
+        out = []
         files = self.object_files(stem)
         cats = read_categories(cat_path, allow_list=True)
         unlisted = [p.name for k, p in files.items() if k not in cats]

@@ -1,0 +1,390 @@
+"""``monodiff9d predict IMAGE|DIR|GLOB ... --checkpoint C --camera real275 --out DIR``: 9D poses of objects in images.
+
+Per image it writes ``<name>.json`` (the poses: category, score, R, t and size in metres, camera frame, the NOCS sRT,
+the box corners) and ``<name>_poses.png`` (each object's projected 3D box and axes in its category's colour, with its
+label); with ``--ply`` a point cloud of the depth with the boxes (``<name>.ply``) and ``--side-view`` a picture of it
+from the side (``<name>_side.png``). All work is :class:`monodiff9d.pipeline.MonoDiff9DPipeline`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+from pathlib import Path
+
+from monodiff9d.cli.weights import default_weight
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".webp")
+CAMERAS = ("real275", "camera25")
+
+EXAMPLE = """examples:
+  monodiff9d predict ../shared/data/real275-demo/0000_color.png --camera real275 \\
+      --checkpoint demo_output/pose/model.pt --out predictions
+  monodiff9d predict photo.png --intrinsics 600,600,320,240 --checkpoint model.pt \\
+      --depth-file photo_depth.png --masks photo_instances.png --categories photo_categories.json --out out
+  monodiff9d predict 'scenes/*/*_color.png' --camera real275 --checkpoint model.pt \\
+      --depth dinov2-dpt --depth-option size=large --depth-option model=/models/dpt-dinov2-large-nyu --out out
+"""
+
+
+def _option(text: str) -> tuple[str, object]:
+    key, sep, value = text.partition("=")
+    if not sep or not key.isidentifier():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE with KEY an option name, got {text!r}")
+    try:
+        return key, json.loads(value)
+    except ValueError:
+        return key, value
+
+
+def _intrinsics(text: str) -> tuple[float, float, float, float]:
+    parts = text.split(",")
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        vals = ()
+    if len(vals) != 4 or not all(v == v and abs(v) != float("inf") for v in vals):
+        raise argparse.ArgumentTypeError(f"expected fx,fy,cx,cy (four numbers, pixels), got {text!r}")
+    return vals  # type: ignore[return-value]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "predict",
+        help="9D poses (R, t, size) of every object in images",
+        description=(
+            "Estimate the 9D pose of every object of the six NOCS categories in each image: masks from a "
+            "segmenter (or --masks), metric depth from a monocular estimator (or --depth-file), then the pose model. "
+            "Writes a JSON of the poses and a PNG with the projected boxes per image."
+        ),
+        epilog=EXAMPLE,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("inputs", nargs="+", metavar="IMAGE", help="image files, folders of images, or glob patterns")
+    cam = p.add_mutually_exclusive_group(required=True)
+    cam.add_argument("--intrinsics", type=_intrinsics, metavar="FX,FY,CX,CY", help="pinhole intrinsics, pixels")
+    cam.add_argument("--camera", choices=CAMERAS, help="a known camera (640x480): REAL275's RealSense or CAMERA25's")
+    cam.add_argument(
+        "--intrinsics-file", metavar="F", help="JSON with fx, fy, cx, cy (or 'K': 3x3), or a text file with a 3x3 K"
+    )
+    p.add_argument(
+        "--resize-intrinsics",
+        action="store_true",
+        help="scale --camera / --intrinsics-file intrinsics to each image's size instead of refusing a mismatch",
+    )
+    p.add_argument("--checkpoint", required=True, metavar="C", help="pose model: train's model.pt or a checkpoint")
+    depth = p.add_mutually_exclusive_group()
+    depth.add_argument(
+        "--depth",
+        metavar="NAME",
+        help="depth backend of the perception registry (default: synthetic-trained with the release depth network)",
+    )
+    depth.add_argument("--depth-file", metavar="F", help="a depth map for the (single) image: 16-bit mm PNG or .npy m")
+    p.add_argument("--depth-option", type=_option, action="append", default=[], metavar="KEY=VALUE")
+    masks = p.add_mutually_exclusive_group()
+    masks.add_argument(
+        "--segmenter",
+        metavar="NAME",
+        help="mask backend (default: synthetic-trained, the release segmenter; mask-files: masks beside each image)",
+    )
+    masks.add_argument(
+        "--masks",
+        metavar="F",
+        help="masks for the (single) image: an instance-id PNG (with --categories) or a NOCS Mask R-CNN results .pkl",
+    )
+    p.add_argument("--categories", metavar="F", help="JSON/TXT mapping the instance ids of --masks to categories")
+    p.add_argument("--segmenter-option", type=_option, action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--min-score", type=float, default=0.0, help="drop detections below this score")
+    p.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's, 2 in the paper)")
+    p.add_argument("--hypotheses", type=int, default=None, help="pose samples per object, aggregated (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sampling noise and the point draws")
+    p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 ... (default: CUDA when available)")
+    p.add_argument("--ply", action="store_true", help="also write the depth point cloud with the boxes (.ply)")
+    p.add_argument("--side-view", action="store_true", help="also draw the point cloud and boxes from the side")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=run)
+
+
+def find_images(inputs: list[str]) -> list[Path]:
+    """Image files named by paths, folders (their images, sorted) or glob patterns, in order, without repeats."""
+    out: list[Path] = []
+    for item in inputs:
+        path = Path(item)
+        if path.is_dir():
+            found = sorted(q for q in path.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES and q.is_file())
+            if not found:
+                raise FileNotFoundError(f"{path}: no images ({', '.join(IMAGE_SUFFIXES)}) in this folder")
+        elif path.is_file():
+            found = [path]
+        elif glob.has_magic(item):
+            found = sorted(Path(q) for q in glob.glob(item, recursive=True) if Path(q).is_file())
+            if not found:
+                raise FileNotFoundError(f"{item}: the pattern matches no file")
+        else:
+            raise FileNotFoundError(f"{item}: no such image, folder or pattern")
+        for q in found:
+            if q not in out:
+                out.append(q)
+    return out
+
+
+def output_names(images: list[Path]) -> list[str]:
+    """A distinct file-name stem per image: its own stem, or parent_stem where stems repeat."""
+    stems = [p.stem for p in images]
+    if len(set(stems)) == len(stems):
+        return stems
+    names = [f"{p.parent.name}_{p.stem}" for p in images]
+    if len(set(names)) != len(names):
+        names = [f"{i:05d}_{p.stem}" for i, p in enumerate(images)]
+    return names
+
+
+def read_intrinsics_file(path: str) -> tuple[float, float, float, float, tuple[int, int] | None]:
+    """``(fx, fy, cx, cy, (width, height) or None)`` from a JSON (``fx, fy, cx, cy`` or ``K``, optionally
+    ``width``/``height``) or a text file holding the 3x3 K."""
+    import numpy as np
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"--intrinsics-file {p}: no such file")
+    text = p.read_text()
+    try:
+        d = json.loads(text)
+    except ValueError:
+        d = None
+    if isinstance(d, dict):
+        if all(k in d for k in ("fx", "fy", "cx", "cy")):
+            vals = [d[k] for k in ("fx", "fy", "cx", "cy")]
+        elif "K" in d:
+            K = np.asarray(d["K"], dtype=float)
+            if K.shape != (3, 3):
+                raise ValueError(f"--intrinsics-file {p}: 'K' must be 3x3, got shape {K.shape}")
+            vals = [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]
+        else:
+            raise ValueError(f"--intrinsics-file {p}: expected keys fx, fy, cx, cy (or K), got {sorted(d)}")
+    else:
+        try:
+            K = np.loadtxt(p, dtype=float, ndmin=2)
+        except ValueError as e:
+            raise ValueError(f"--intrinsics-file {p}: neither JSON nor a 3x3 matrix of numbers ({e})") from e
+        if K.shape != (3, 3):
+            raise ValueError(f"--intrinsics-file {p}: expected a 3x3 matrix, got shape {K.shape}")
+        vals = [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]
+    try:
+        out = tuple(float(v) for v in vals)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"--intrinsics-file {p}: fx, fy, cx, cy must be numbers") from e
+    if not all(np.isfinite(out)):
+        raise ValueError(f"--intrinsics-file {p}: non-finite values {out}")
+    size = None
+    if isinstance(d, dict) and ("width" in d or "height" in d):
+        try:
+            size = (int(d["width"]), int(d["height"]))
+        except (KeyError, TypeError, ValueError) as e:
+            raise ValueError(f"--intrinsics-file {p}: width and height must both be integers") from e
+    return (*out, size)  # type: ignore[return-value]
+
+
+def camera_for(args: argparse.Namespace, image_hw: tuple[int, int], what: str):
+    """The image's Intrinsics. ``--intrinsics`` numbers carry no image size: they are taken as the image's.
+    ``--camera`` (640x480) and an ``--intrinsics-file`` with ``width``/``height`` must match the image, or are
+    scaled to it with ``--resize-intrinsics``."""
+    from monodiff9d.geometry.camera import PRESETS, Intrinsics
+
+    h, w = image_hw
+    if args.intrinsics:
+        return Intrinsics(*args.intrinsics, w, h)
+    if args.camera:
+        base, label = PRESETS[args.camera], f"--camera {args.camera}"
+    else:
+        fx, fy, cx, cy, size = read_intrinsics_file(args.intrinsics_file)
+        base, label = Intrinsics(fx, fy, cx, cy, *(size or (w, h))), f"--intrinsics-file {args.intrinsics_file}"
+    if (base.height, base.width) == (h, w):
+        return base
+    if not args.resize_intrinsics:
+        raise ValueError(
+            f"{what}: the image is {w}x{h} but {label} is for {base.width}x{base.height} images "
+            "(give this camera's intrinsics, or --resize-intrinsics to scale them to the image)"
+        )
+    return base.scaled(w / base.width, h / base.height)
+
+
+def read_masks(args: argparse.Namespace, image: Path, shape: tuple[int, int]):
+    """--masks: the instances of the single image."""
+    from monodiff9d.data.nocs import read_mrcnn, read_segmentation
+    from monodiff9d.perception.base import Instance
+
+    path = Path(args.masks)
+    if not path.is_file():
+        raise FileNotFoundError(f"--masks {path}: no such file")
+    if path.suffix == ".pkl":
+        try:
+            dets = read_mrcnn(path)
+        except (KeyError, ValueError):
+            dets = read_segmentation(path)
+        if dets.masks.shape[1:] != tuple(shape):
+            raise ValueError(f"--masks {path}: masks are {dets.masks.shape[1:]} but {image} is {tuple(shape)}")
+        return [
+            Instance(int(c), float(s), m, tuple(int(v) for v in b))
+            for c, s, m, b in zip(dets.class_ids, dets.scores, dets.masks, dets.boxes, strict=True)
+        ]
+    if path.suffix.lower() != ".png":
+        raise ValueError(f"--masks {path}: expected an instance-id .png or a results .pkl")
+    from monodiff9d.perception.segment_files import read_instance_map
+
+    if not args.categories:
+        raise ValueError(f"--masks {path}: an instance-id PNG needs --categories (JSON/TXT: id -> category)")
+    return [Instance(cid, score, mask) for cid, score, mask in read_instance_map(path, args.categories, shape)]
+
+
+def read_depth_file(path: str, shape: tuple[int, int]):
+    from monodiff9d.data.io import read_depth, read_depth_array
+
+    p = Path(path)
+    if p.suffix == ".npy":
+        return read_depth_array(p, shape)
+    if p.suffix.lower() != ".png":
+        raise ValueError(f"--depth-file {p}: expected a 16-bit millimetre .png or a metres .npy")
+    d = read_depth(p)
+    if d.shape != tuple(shape):
+        raise ValueError(f"--depth-file {p}: the depth is {d.shape[1]}x{d.shape[0]}, the image {shape[1]}x{shape[0]}")
+    return d
+
+
+def build_backends(args: argparse.Namespace, single: bool):
+    """(depth estimator or None, segmenter or None, a description of each) from the arguments."""
+    from monodiff9d.perception import registry
+
+    depth_opts, seg_opts = dict(args.depth_option), dict(args.segmenter_option)
+    if args.depth_file and not single:
+        raise ValueError("--depth-file: one depth map for one image; for several, use --depth")
+    if args.masks and not single:
+        raise ValueError("--masks: the masks of one image; for several, use --segmenter mask-files")
+    if args.depth_file:
+        depth, depth_desc = None, f"file {args.depth_file}"
+    else:
+        name = args.depth or "synthetic-trained"
+        if name == "synthetic-trained" and "checkpoint" not in depth_opts:
+            depth_opts["checkpoint"] = str(default_weight("depth"))
+        if name in ("sensor", "precomputed", "simulated-lvm"):
+            raise ValueError(f"--depth {name}: reads a dataset's files; for an image use --depth-file")
+        if args.device and "device" not in depth_opts and registry.backend("depth", name).heavy:
+            depth_opts["device"] = args.device
+        depth = registry.depth_estimator(name, **depth_opts)
+        depth_desc = f"{name} {depth_opts}" if depth_opts else name
+    if args.masks:
+        seg, seg_desc = None, f"file {args.masks}"
+    else:
+        name = args.segmenter or "synthetic-trained"
+        if name == "synthetic-trained" and "checkpoint" not in seg_opts:
+            seg_opts["checkpoint"] = str(default_weight("segmenter"))
+        if name == "mask-files":
+            seg = registry.mask_source(name, **seg_opts)
+        elif name in ("ground-truth", "nocs-results", "segmentation-results"):
+            raise ValueError(f"--segmenter {name}: reads a dataset's files; for an image use --masks F")
+        else:
+            if args.device and "device" not in seg_opts and registry.backend("masks", name).heavy:
+                seg_opts["device"] = args.device
+            seg = registry.segmenter(name, **seg_opts)
+        seg_desc = f"{name} {seg_opts}" if seg_opts else name
+    return depth, seg, depth_desc, seg_desc
+
+
+def run(args: argparse.Namespace) -> int:
+    import numpy as np
+    import torch
+
+    from monodiff9d.data.io import read_color
+    from monodiff9d.drawing import draw_poses, save_png, side_view, write_ply
+    from monodiff9d.geometry.camera import backproject
+    from monodiff9d.pipeline import MonoDiff9DPipeline, save_pose_json
+
+    for flag, v in (("--steps", args.steps), ("--hypotheses", args.hypotheses)):
+        if v is not None and v < 1:
+            raise ValueError(f"{flag}: expected a positive integer, got {v}")
+    if args.categories and not args.masks:
+        raise ValueError("--categories: only with --masks (an instance-id PNG)")
+    images = find_images(args.inputs)
+    depth, seg, depth_desc, seg_desc = build_backends(args, single=len(images) == 1)
+    pipe = MonoDiff9DPipeline.from_pretrained(args.checkpoint, device=args.device, point_seed=args.seed)
+    pipe.min_score = args.min_score
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    names = output_names(images)
+    gen = torch.Generator(device=pipe.device)
+
+    bar = None
+    if not args.no_progress and len(images) > 1:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(images), unit="image")
+    total = 0
+    try:
+        for path, name in zip(images, names, strict=True):
+            rgb = read_color(path)
+            cam = camera_for(args, rgb.shape[:2], str(path))
+            if args.masks:
+                masks = read_masks(args, path, rgb.shape[:2])
+            elif hasattr(seg, "read"):  # mask-files: the masks beside the image
+                masks = seg.read(path, rgb.shape[:2])
+            else:
+                masks = seg(rgb)
+            if args.depth_file:
+                d = read_depth_file(args.depth_file, rgb.shape[:2])
+            else:
+                d = depth(rgb, cam) if masks else np.zeros(rgb.shape[:2], np.float32)
+            gen.manual_seed(args.seed)
+            out = pipe(
+                rgb,
+                cam,
+                masks=masks,
+                depth=d,
+                num_inference_steps=args.steps,
+                num_hypotheses=args.hypotheses,
+                generator=gen,
+            )
+            extra = {
+                "image": str(path),
+                "checkpoint": str(args.checkpoint),
+                "depth": depth_desc,
+                "segmenter": seg_desc,
+                "seed": args.seed,
+            }
+            save_pose_json(out_dir / f"{name}.json", out, extra)
+            save_png(out_dir / f"{name}_poses.png", draw_poses(rgb, drawn(out), cam))
+            if args.ply or args.side_view:
+                pts = backproject(d, cam)
+                keep = np.isfinite(pts).all(axis=1) & (pts[:, 2] > 0)
+                pts = pts[keep]
+                if args.ply:
+                    valid = (np.isfinite(d) & (d > 0)).reshape(-1)
+                    colors = rgb.reshape(-1, 3)[valid][keep]
+                    write_ply(out_dir / f"{name}.ply", pts, colors, drawn(out))
+                if args.side_view:
+                    save_png(out_dir / f"{name}_side.png", side_view(pts, drawn(out)))
+            total += len(out.objects)
+            line = f"{path}: {len(out.objects)} object(s)" + "".join(
+                f"\n  {o.name:7s} score {o.score:.2f}  t = ({o.translation[0]:+.3f}, {o.translation[1]:+.3f}, "
+                f"{o.translation[2]:+.3f}) m  size = ({o.size[0]:.3f}, {o.size[1]:.3f}, {o.size[2]:.3f}) m"
+                for o in out.objects
+            )
+            if bar is not None:
+                bar.write(line)
+                bar.update(1)
+            else:
+                print(line)
+    finally:
+        if bar is not None:
+            bar.close()
+    print(f"{len(images)} image(s), {total} object(s); poses and drawings in {out_dir}{os.sep}")
+    return 0
+
+
+def drawn(out):
+    """The pipeline's poses as the drawing module's records."""
+    from monodiff9d.drawing import DrawnObject
+
+    return [DrawnObject(o.category, o.rotation, o.translation, o.size, score=o.score) for o in out.objects]
