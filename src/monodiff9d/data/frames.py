@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
+from monodiff9d.constants import DATA_ENV
 from monodiff9d.geometry.camera import Intrinsics
 from monodiff9d.geometry.transforms import compose_srt
 
-DATA_ENV = "MONODIFF9D_DATA"
 BACKGROUND_ID = 255  # background value of the NOCS instance masks
 
 

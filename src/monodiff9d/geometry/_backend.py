@@ -6,28 +6,36 @@ operations are needed and their torch/numpy spellings differ in small, known way
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 import numpy as np
-import torch
 
 Array = Any  # np.ndarray | torch.Tensor
 
 
 def is_torch(x: Array) -> bool:
-    return isinstance(x, torch.Tensor)
+    """Whether ``x`` is a torch tensor. Torch is never imported here: a tensor can only exist once
+    something else imported torch, so numpy-only users (the evaluator) do not pay its import."""
+    torch = sys.modules.get("torch")
+    return torch is not None and isinstance(x, torch.Tensor)
+
+
+def _torch() -> Any:
+    """The torch module, for the branches taken when :func:`is_torch` was true (so it is imported)."""
+    return sys.modules["torch"]
 
 
 def clip(x: Array, lo: float, hi: float) -> Array:
-    return torch.clamp(x, lo, hi) if is_torch(x) else np.clip(x, lo, hi)
+    return _torch().clamp(x, lo, hi) if is_torch(x) else np.clip(x, lo, hi)
 
 
 def acos(x: Array) -> Array:
-    return torch.acos(x) if is_torch(x) else np.arccos(x)
+    return _torch().acos(x) if is_torch(x) else np.arccos(x)
 
 
 def asin(x: Array) -> Array:
-    return torch.asin(x) if is_torch(x) else np.arcsin(x)
+    return _torch().asin(x) if is_torch(x) else np.arcsin(x)
 
 
 def dot(a: Array, b: Array) -> Array:
@@ -37,30 +45,30 @@ def dot(a: Array, b: Array) -> Array:
 
 def norm(x: Array, axis: int = -1, keepdims: bool = False) -> Array:
     if is_torch(x):
-        return torch.linalg.vector_norm(x, dim=axis, keepdim=keepdims)
+        return _torch().linalg.vector_norm(x, dim=axis, keepdim=keepdims)
     return np.linalg.norm(x, axis=axis, keepdims=keepdims)
 
 
 def matrix_norm(x: Array) -> Array:
     """Frobenius norm over the last two axes."""
-    return torch.linalg.matrix_norm(x) if is_torch(x) else np.linalg.norm(x, axis=(-2, -1))
+    return _torch().linalg.matrix_norm(x) if is_torch(x) else np.linalg.norm(x, axis=(-2, -1))
 
 
 def cross(a: Array, b: Array) -> Array:
-    return torch.linalg.cross(a, b, dim=-1) if is_torch(a) else np.cross(a, b, axis=-1)
+    return _torch().linalg.cross(a, b, dim=-1) if is_torch(a) else np.cross(a, b, axis=-1)
 
 
 def stack(xs: list[Array], axis: int) -> Array:
-    return torch.stack(xs, dim=axis) if is_torch(xs[0]) else np.stack(xs, axis=axis)
+    return _torch().stack(xs, dim=axis) if is_torch(xs[0]) else np.stack(xs, axis=axis)
 
 
 def det(x: Array) -> Array:
-    return torch.linalg.det(x) if is_torch(x) else np.linalg.det(x)
+    return _torch().linalg.det(x) if is_torch(x) else np.linalg.det(x)
 
 
 def svd(x: Array) -> tuple[Array, Array, Array]:
     if is_torch(x):
-        return torch.linalg.svd(x)
+        return _torch().linalg.svd(x)
     return np.linalg.svd(x)
 
 
@@ -70,13 +78,13 @@ def swap_last(x: Array) -> Array:
 
 def cbrt(x: Array) -> Array:
     if is_torch(x):
-        return torch.sign(x) * torch.abs(x).pow(1.0 / 3.0)
+        return _torch().sign(x) * _torch().abs(x).pow(1.0 / 3.0)
     return np.cbrt(x)
 
 
 def zeros_like_shape(x: Array, shape: tuple[int, ...]) -> Array:
     if is_torch(x):
-        return torch.zeros(shape, dtype=x.dtype, device=x.device)
+        return _torch().zeros(shape, dtype=x.dtype, device=x.device)
     return np.zeros(shape, dtype=x.dtype)
 
 

@@ -22,16 +22,11 @@ its own y axis (the NOCS search), see :func:`symmetric_iou_3d`.
 
 from __future__ import annotations
 
-from typing import Literal
-
 import numpy as np
-from scipy.spatial import ConvexHull, QhullError
 
+from monodiff9d.constants import IOU_VARIANTS, IoUVariant
 from monodiff9d.geometry.rotations import rotation_about_y
 from monodiff9d.geometry.transforms import transform_points_srt
-
-IoUVariant = Literal["legacy", "aabb", "obb"]
-IOU_VARIANTS: tuple[str, ...] = ("legacy", "aabb", "obb")
 
 # Corner signs in the order of NOCS ``get_3d_bbox`` (x fastest-varying last): +y face first.
 CORNER_SIGNS = np.array(
@@ -141,6 +136,8 @@ def obb_intersection_volume(
     Returns:
         (P,) intersection volumes.
     """
+    from scipy.spatial import ConvexHull, QhullError  # only 'obb' needs scipy (a quarter second to import)
+
     RT1, RT2 = np.asarray(RT1, np.float64), np.asarray(RT2, np.float64)
     ext1, ext2 = np.asarray(ext1, np.float64), np.asarray(ext2, np.float64)
     P = RT1.shape[0]

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from monodiff9d.constants import CAMERA25_INTRINSICS, REAL275_INTRINSICS
+
 
 @dataclass(frozen=True)
 class Intrinsics:
@@ -56,8 +58,8 @@ class Intrinsics:
 
 
 # The two NOCS datasets' cameras (Wang et al., CVPR 2019).
-CAMERA25 = Intrinsics(577.5, 577.5, 319.5, 239.5, 640, 480)
-REAL275 = Intrinsics(591.0125, 590.16775, 322.525, 244.11084, 640, 480)
+CAMERA25 = Intrinsics(*CAMERA25_INTRINSICS)
+REAL275 = Intrinsics(*REAL275_INTRINSICS)
 PRESETS: dict[str, Intrinsics] = {"camera25": CAMERA25, "real275": REAL275}
 
 
