@@ -236,7 +236,10 @@ def render_ap_curves_png(result: EvaluationResult, dpi: int = 100) -> bytes:
         ),
     ]
 
-    fig = Figure(figsize=(15.0, 5.0), dpi=dpi, layout="constrained")
+    # Fixed margins for this fixed-size figure: the constrained layout engine measured every tick label
+    # in an extra draw and took half the rendering time.
+    fig = Figure(figsize=(15.0, 5.0), dpi=dpi)
+    fig.subplots_adjust(left=0.045, right=0.99, bottom=0.2, top=0.87, wspace=0.18)
     FigureCanvasAgg(fig)
     axes = fig.subplots(1, 3)
     for ax, (title, xlabel, x, per_class, mean) in zip(axes, panels, strict=True):
@@ -257,7 +260,7 @@ def render_ap_curves_png(result: EvaluationResult, dpi: int = 100) -> bytes:
         ax.grid(True, alpha=0.3)
     handles, labels = axes[0].get_legend_handles_labels()
     if handles:
-        fig.legend(handles, labels, loc="outside lower center", ncol=len(handles), frameon=False)
+        fig.legend(handles, labels, loc="lower center", ncol=len(handles), frameon=False)
     else:
         fig.text(0.5, 0.5, "no ground truth: nothing to plot", ha="center", va="center")
     fig.suptitle(
