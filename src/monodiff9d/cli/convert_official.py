@@ -6,20 +6,19 @@ import argparse
 import time
 from pathlib import Path
 
-from monodiff9d.model.checkpoint import FORMAT, save_checkpoint
-from monodiff9d.model.config import ModelConfig
-from monodiff9d.model.official import build_meta_model, load_official_checkpoint, official_to_ours
+from monodiff9d.cli._help import command_help
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "convert-official",
         help="convert the authors' checkpoint (e.g. epoch_300.pth) to a monodiff9d weights file",
-        description=(
+        **command_help(
             "Read the official MonoDiff9D checkpoint safely (torch.load weights_only=True; a wrapping "
             "{'model': ...} dict and DataParallel 'module.' prefixes are handled), map its keys onto the "
             "'paper' preset (dropping the LayerNorms the official forward never uses), check that it loads "
-            f"strictly, and write a {FORMAT} file atomically."
+            "strictly, and write a monodiff9d weights file (model.checkpoint's format) atomically.",
+            "monodiff9d convert-official epoch_300.pth weights/paper.pt",
         ),
     )
     p.add_argument("input", metavar="IN", help="official checkpoint (.pth)")
@@ -29,6 +28,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from monodiff9d.model.checkpoint import save_checkpoint
+    from monodiff9d.model.config import ModelConfig
+    from monodiff9d.model.official import build_meta_model, load_official_checkpoint, official_to_ours
+
     src, dst = Path(args.input), Path(args.output)
     if dst.exists() and not args.force:
         raise FileExistsError(f"{dst} exists (use --force to overwrite)")

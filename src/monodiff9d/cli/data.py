@@ -9,20 +9,30 @@ from __future__ import annotations
 
 import argparse
 
-from monodiff9d.data.frames import DATA_ENV
+from monodiff9d.cli._help import command_help
+from monodiff9d.constants import DATA_ENV
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add the ``data`` command (with its ``check`` sub-command) to ``sub``; returns its parser."""
-    p = sub.add_parser("data", help="inspect datasets", description="Inspect NOCS / Wild6D / synthetic dataset roots.")
+    p = sub.add_parser(
+        "data",
+        help="inspect datasets",
+        **command_help(
+            "Inspect NOCS / Wild6D / synthetic dataset roots.", "monodiff9d data check data/ --max-frames 50"
+        ),
+    )
     actions = p.add_subparsers(dest="data_command", required=True, metavar="ACTION")
     c = actions.add_parser(
         "check",
         help="report frames, objects per category and missing files under a dataset root",
-        description="Inspect a dataset root laid out as the MonoDiff9D/DPDN/IST-Net READMEs describe "
-        "(CAMERA/, camera_full_depths/, Real/, obj_models/, mrcnn_results/, segmentation_results/, gts/, "
-        "Wild6D/test_set/) or written by 'monodiff9d synth', and report frames, objects per category, "
-        "monocular depth files and missing or unreadable files.",
+        **command_help(
+            "Inspect a dataset root laid out as the MonoDiff9D/DPDN/IST-Net READMEs describe "
+            "(CAMERA/, camera_full_depths/, Real/, obj_models/, mrcnn_results/, segmentation_results/, gts/, "
+            "Wild6D/test_set/) or written by 'monodiff9d synth', and report frames, objects per category, "
+            "monocular depth files and missing or unreadable files.",
+            "monodiff9d data check data/ --max-frames 50",
+        ),
     )
     c.add_argument("root", metavar="ROOT", nargs="?", default=None, help=f"dataset root (default: ${DATA_ENV})")
     c.add_argument(

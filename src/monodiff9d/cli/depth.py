@@ -12,7 +12,8 @@ import argparse
 import json
 import os
 
-from monodiff9d.data.frames import DATA_ENV
+from monodiff9d.cli._help import command_help
+from monodiff9d.constants import DATA_ENV
 
 
 def _shard(text: str) -> tuple[int, int]:
@@ -56,17 +57,26 @@ def _positive(text: str) -> int:
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add the ``depth`` command (with its ``precompute`` sub-command) to ``sub``; returns its parser."""
-    p = sub.add_parser("depth", help="monocular depth maps", description="Monocular depth for dataset frames.")
+    p = sub.add_parser(
+        "depth",
+        help="monocular depth maps",
+        **command_help(
+            "Monocular depth for dataset frames.", "monodiff9d depth precompute data/ --estimator dinov2-dpt"
+        ),
+    )
     actions = p.add_subparsers(dest="depth_command", required=True, metavar="ACTION")
     c = actions.add_parser(
         "precompute",
         help="run a depth backend on every frame of NOCS-layout splits and save <frame>_<suffix>.npy",
-        description="Run a registered depth backend (an image-only estimator such as dinov2-dpt, or "
-        "simulated-lvm, the sensor depth corrupted like a monocular estimate: a benchmark tool) on every "
-        "frame of the given splits and write <frame>_<suffix> (float32 metres, .npy) next to each image, "
-        "the files 'data.depth: <suffix>' reads. Atomic, resumable (complete files are skipped), shardable "
-        "(--shard i/n, or RANK/WORLD_SIZE under torchrun). A JSON summary is written to --summary "
-        "(default ROOT/<suffix stem>_precompute.json).",
+        **command_help(
+            "Run a registered depth backend (an image-only estimator such as dinov2-dpt, or "
+            "simulated-lvm, the sensor depth corrupted like a monocular estimate: a benchmark tool) on every "
+            "frame of the given splits and write <frame>_<suffix> (float32 metres, .npy) next to each image, "
+            "the files 'data.depth: <suffix>' reads. Atomic, resumable (complete files are skipped), shardable "
+            "(--shard i/n, or RANK/WORLD_SIZE under torchrun). A JSON summary is written to --summary "
+            "(default ROOT/<suffix stem>_precompute.json).",
+            "monodiff9d depth precompute data/ --estimator dinov2-dpt --split Real/test --device cuda",
+        ),
     )
     c.add_argument("root", metavar="ROOT", nargs="?", default=None, help=f"dataset root (default: ${DATA_ENV})")
     c.add_argument("--estimator", required=True, metavar="NAME", help="depth backend (e.g. dinov2-dpt, simulated-lvm)")

@@ -5,10 +5,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from monodiff9d.evaluation.metrics import evaluate
-from monodiff9d.evaluation.report import markdown_table, write_report
-from monodiff9d.evaluation.results import load_results_dir
-from monodiff9d.geometry.boxes import IOU_VARIANTS
+from monodiff9d.cli._help import command_help
+from monodiff9d.constants import IOU_VARIANTS
 
 IOU_HELP = (
     "3D IoU variant: 'legacy' reproduces the published evaluator bit for bit, axis bug included "
@@ -21,7 +19,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "evaluate-results",
         help="evaluate a folder of NOCS results_*.pkl files",
-        description="Evaluate per-image NOCS results pickles with the NOCS protocol and write a report.",
+        **command_help(
+            "Evaluate per-image NOCS results pickles with the NOCS protocol and write a report.",
+            "monodiff9d evaluate-results demo_output/results --iou legacy --out report/",
+        ),
     )
     p.add_argument("results_dir", metavar="RESULTS_DIR", help="folder of results_*.pkl files")
     p.add_argument("--iou", choices=IOU_VARIANTS, default="aabb", help=IOU_HELP)
@@ -31,6 +32,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from monodiff9d.evaluation.metrics import evaluate
+    from monodiff9d.evaluation.report import markdown_table, write_report
+    from monodiff9d.evaluation.results import load_results_dir
+
     results = load_results_dir(args.results_dir, pattern=args.pattern)
     t0 = time.perf_counter()
     res = evaluate(results, iou_variant=args.iou)

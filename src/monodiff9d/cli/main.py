@@ -1,22 +1,32 @@
-"""The ``monodiff9d`` command: one entry point, one module per subcommand."""
+"""The ``monodiff9d`` command: one entry point, one module per subcommand.
+
+A subcommand is a module ``monodiff9d.cli.<name>`` with ``add_parser(subparsers)`` (which registers
+the command and sets ``run`` as its default) and ``run(args) -> int``. To add one, write the module and
+append its name to :data:`SUBCOMMANDS`. A subcommand module imports only light modules at top level
+(argparse, the standard library, :mod:`monodiff9d.constants`) and the library inside ``run``, so
+``monodiff9d --help`` and ``monodiff9d --version`` start without loading numpy or torch.
+"""
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
 from collections.abc import Sequence
 
 from monodiff9d import __version__
-from monodiff9d.cli import (
-    convert_official,
-    data,
-    demo,
-    depth,
-    evaluate_results,
-    synth,
-    train,
-    train_depth,
-    train_segmenter,
+
+#: The subcommand modules of ``monodiff9d.cli``, in the order ``--help`` lists them.
+SUBCOMMANDS: tuple[str, ...] = (
+    "demo",
+    "evaluate_results",
+    "synth",
+    "data",
+    "depth",
+    "train",
+    "train_depth",
+    "train_segmenter",
+    "convert_official",
 )
 
 
@@ -24,11 +34,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="monodiff9d",
         description="MonoDiff9D: monocular category-level 9D object pose estimation via diffusion.",
+        epilog="Run 'monodiff9d COMMAND --help' for a command's options and an example.",
     )
     parser.add_argument("--version", action="version", version=f"monodiff9d {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for module in (demo, evaluate_results, synth, data, depth, train, train_depth, train_segmenter, convert_official):
-        module.add_parser(sub)
+    for name in SUBCOMMANDS:
+        importlib.import_module(f"monodiff9d.cli.{name}").add_parser(sub)
     return parser
 
 

@@ -8,11 +8,18 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import TYPE_CHECKING
 
-from monodiff9d.geometry.camera import CAMERA25, Intrinsics
+from monodiff9d.cli._help import command_help
+from monodiff9d.constants import CAMERA25_INTRINSICS
+
+if TYPE_CHECKING:
+    from monodiff9d.geometry.camera import Intrinsics
 
 
 def _intrinsics(text: str) -> Intrinsics:
+    from monodiff9d.geometry.camera import Intrinsics
+
     try:
         fx, fy, cx, cy, w, h = (float(x) for x in text.split(","))
         return Intrinsics(fx, fy, cx, cy, int(w), int(h))
@@ -25,9 +32,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p = subparsers.add_parser(
         "synth",
         help="generate a synthetic NOCS-format dataset (CAMERA25-like scenes)",
-        description="Render procedural scenes of the six NOCS categories and write them in the NOCS/SPD "
-        "layout (CAMERA/<split>/<scene>/<frame>_*.png|txt|pkl, lists, obj_models, dataset.json). "
-        "Deterministic for a seed; rerunning skips complete frames.",
+        **command_help(
+            "Render procedural scenes of the six NOCS categories and write them in the NOCS/SPD "
+            "layout (CAMERA/<split>/<scene>/<frame>_*.png|txt|pkl, lists, obj_models, dataset.json). "
+            "Deterministic for a seed; rerunning skips complete frames.",
+            "monodiff9d synth --out data/ --scenes 10 --frames 10 --workers 2",
+        ),
     )
     p.add_argument("--out", required=True, help="output folder (created if missing)")
     p.add_argument("--scenes", type=int, default=10, help="scene folders to generate (default 10)")
@@ -40,9 +50,9 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     p.add_argument(
         "--intrinsics",
         type=_intrinsics,
-        default=CAMERA25,
+        default=None,
         metavar="FX,FY,CX,CY,W,H",
-        help="camera (default CAMERA25: 577.5,577.5,319.5,239.5,640,480)",
+        help=f"camera (default CAMERA25: {','.join(f'{v:g}' for v in CAMERA25_INTRINSICS)})",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
@@ -54,6 +64,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from monodiff9d.data.synthetic import SynthConfig, generate
+    from monodiff9d.geometry.camera import CAMERA25
 
     try:
         config = SynthConfig(
@@ -61,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
             seed=args.seed,
             scenes=args.scenes,
             frames_per_scene=args.frames,
-            intrinsics=args.intrinsics,
+            intrinsics=CAMERA25 if args.intrinsics is None else args.intrinsics,
             objects=(args.min_objects, args.max_objects),
         )
     except ValueError as e:

@@ -8,10 +8,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import yaml
+from monodiff9d.cli._help import command_help
 
 
 def _override(text: str) -> tuple[str, object]:
+    import yaml
+
     if "=" not in text:
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE (e.g. optim.lr_max=1e-3), got {text!r}")
     key, value = text.split("=", 1)
@@ -52,8 +54,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "train",
         help="train a MonoDiff9D model from a YAML config",
-        description="Train with the DDPM objective (Adam, cyclic LR). Logs to OUT/train_log.csv, val_log.csv and "
-        "TensorBoard; checkpoints to OUT/checkpoints/. Run under torchrun for DistributedDataParallel.",
+        **command_help(
+            "Train with the DDPM objective (Adam, cyclic LR). Logs to OUT/train_log.csv, val_log.csv and "
+            "TensorBoard; checkpoints to OUT/checkpoints/. Run under torchrun for DistributedDataParallel.",
+            "monodiff9d train --config configs/compact.yaml --set optim.lr_max=1e-3",
+            "torchrun --nproc_per_node 4 -m monodiff9d.cli.main train --config configs/paper.yaml --resume",
+        ),
     )
     add_training_arguments(p, "YAML training config (see configs/)", "optim.lr_max=1e-3")
     p.set_defaults(run=run)

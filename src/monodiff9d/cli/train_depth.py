@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from monodiff9d.cli._help import command_help
 from monodiff9d.cli.train import add_training_arguments, resume_path
 
 
@@ -13,9 +14,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "train-depth",
         help="train the synthetic-trained monocular depth network from a YAML config",
-        description="Train the small metric-depth network on synthetic frames (colour + rendered depth; SILog loss, "
-        "Adam, cosine LR). Logs to OUT/train_log.csv (and val_log.csv); checkpoints to OUT/checkpoints/; the weights "
-        "the 'synthetic-trained' depth backend loads to OUT/depth_net.pt.",
+        **command_help(
+            "Train the small metric-depth network on synthetic frames (colour + rendered depth; SILog loss, "
+            "Adam, cosine LR). Logs to OUT/train_log.csv (and val_log.csv); checkpoints to OUT/checkpoints/; the "
+            "weights the 'synthetic-trained' depth backend loads to OUT/depth_net.pt.",
+            "monodiff9d train-depth --config configs/depth.yaml --set net.encoder=tiny_cnn",
+        ),
     )
     add_training_arguments(p, "YAML depth-training config (see configs/depth.yaml)", "net.encoder=tiny_cnn")
     p.set_defaults(run=run)

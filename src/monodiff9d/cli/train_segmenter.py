@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from monodiff9d.cli._help import command_help
 from monodiff9d.cli.train import add_training_arguments, resume_path
 
 
@@ -17,9 +18,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "train-segmenter",
         help="train the synthetic-trained instance segmenter (Mask R-CNN) from a YAML config",
-        description="Train torchvision's Mask R-CNN on an ImageNet EfficientNet-Lite0 + FPN backbone on the project's "
-        "generated scenes (see configs/segmenter.yaml). Logs to OUT/train_log.csv and val_log.csv; checkpoints to "
-        "OUT/checkpoints/; the segmenter's weights to OUT/segmenter.pt.",
+        **command_help(
+            "Train torchvision's Mask R-CNN on an ImageNet EfficientNet-Lite0 + FPN backbone on the project's "
+            "generated scenes (see configs/segmenter.yaml). Logs to OUT/train_log.csv and val_log.csv; checkpoints "
+            "to OUT/checkpoints/; the segmenter's weights to OUT/segmenter.pt.",
+            "monodiff9d train-segmenter --config configs/segmenter.yaml --set net.min_size=256",
+        ),
     )
     add_training_arguments(p, "YAML segmenter training config (see configs/segmenter.yaml)", "net.min_size=256")
     p.set_defaults(run=run)
