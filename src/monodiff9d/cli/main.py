@@ -27,6 +27,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "train_depth",
     "train_segmenter",
     "convert_official",
+    "env",
 )
 
 
