@@ -14,19 +14,20 @@ import json
 import os
 from pathlib import Path
 
+from monodiff9d.cli._help import command_help
 from monodiff9d.cli.weights import default_weight
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".webp")
 CAMERAS = ("real275", "camera25")
 
-EXAMPLE = """examples:
-  monodiff9d predict ../shared/data/real275-demo/0000_color.png --camera real275 \\
-      --checkpoint demo_output/pose/model.pt --out predictions
-  monodiff9d predict photo.png --intrinsics 600,600,320,240 --checkpoint model.pt \\
-      --depth-file photo_depth.png --masks photo_instances.png --categories photo_categories.json --out out
-  monodiff9d predict 'scenes/*/*_color.png' --camera real275 --checkpoint model.pt \\
-      --depth dinov2-dpt --depth-option size=large --depth-option model=/models/dpt-dinov2-large-nyu --out out
-"""
+EXAMPLES = (
+    "monodiff9d predict ../shared/data/real275-demo/0000_color.png --camera real275 "
+    "--checkpoint demo_output/pose/model.pt --out predictions",
+    "monodiff9d predict photo.png --intrinsics 600,600,320,240 --checkpoint model.pt --depth-file photo_depth.png "
+    "--masks photo_instances.png --categories photo_categories.json --out out",
+    "monodiff9d predict 'scenes/*/*_color.png' --camera real275 --checkpoint model.pt --depth dinov2-dpt "
+    "--depth-option size=large --depth-option model=/models/dpt-dinov2-large-nyu --out out",
+)
 
 
 def _option(text: str) -> tuple[str, object]:
@@ -54,13 +55,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "predict",
         help="9D poses (R, t, size) of every object in images",
-        description=(
-            "Estimate the 9D pose of every object of the six NOCS categories in each image: masks from a "
-            "segmenter (or --masks), metric depth from a monocular estimator (or --depth-file), then the pose model. "
-            "Writes a JSON of the poses and a PNG with the projected boxes per image."
+        **command_help(
+            "Estimate the 9D pose of every object of the six NOCS categories in each image: masks from a segmenter "
+            "(or --masks), metric depth from a monocular estimator (or --depth-file), then the pose model. Writes a "
+            "JSON of the poses and a PNG with the projected boxes per image.",
+            *EXAMPLES,
         ),
-        epilog=EXAMPLE,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("inputs", nargs="+", metavar="IMAGE", help="image files, folders of images, or glob patterns")
     cam = p.add_mutually_exclusive_group(required=True)
