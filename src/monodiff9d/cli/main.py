@@ -20,6 +20,7 @@ from monodiff9d import __version__
 SUBCOMMANDS: tuple[str, ...] = (
     "demo",
     "predict",
+    "evaluate",
     "evaluate_results",
     "synth",
     "data",

@@ -1,0 +1,269 @@
+"""``monodiff9d evaluate --data ROOT --split real_test --checkpoint C --out DIR``: a pose model on a test split.
+
+The frames go through :class:`monodiff9d.pipeline.MonoDiff9DPipeline` (the code training validation and ``predict``
+run) with the chosen mask and depth sources; the NOCS results pickles, the evaluator's report (the chosen IoU and the
+published ``legacy`` one beside it), a table laid out like the paper's Table 1, AP curves and a gallery of drawn
+predictions are written to ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from monodiff9d.cli._help import command_help
+from monodiff9d.constants import IOU_VARIANTS
+
+#: split name -> (dataset, split) of the NOCS layout; ``wild6d_<category>`` is handled apart.
+NOCS_SPLITS = {
+    "real_test": ("Real", "test"),
+    "real_train": ("Real", "train"),
+    "camera_val": ("CAMERA", "val"),
+    "camera_train": ("CAMERA", "train"),
+    "synthetic_val": ("synthetic", "val"),
+    "synthetic_train": ("synthetic", "train"),
+}
+#: The columns of the paper's Table 1 (mAP over the six classes).
+TABLE1 = ("IoU25", "IoU50", "IoU75", "5°2cm", "5°5cm", "10°2cm", "10°5cm", "10°10cm")
+
+
+def _option(text: str) -> tuple[str, object]:
+    key, sep, value = text.partition("=")
+    if not sep or not key.isidentifier():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE with KEY an option name, got {text!r}")
+    try:
+        return key, json.loads(value)
+    except ValueError:
+        return key, value
+
+
+def _split(text: str) -> str:
+    if text in NOCS_SPLITS or text.startswith("wild6d_"):
+        return text
+    raise argparse.ArgumentTypeError(f"expected one of {sorted(NOCS_SPLITS)} or wild6d_<category>, got {text!r}")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "evaluate",
+        help="evaluate a pose model on a test split (NOCS protocol) with a report and a gallery",
+        **command_help(
+            "Run a pose model on the frames of a test split through the inference pipeline, with the chosen masks and "
+            "depth, write the NOCS results pickles, evaluate them (the chosen 3D IoU and the published legacy one), "
+            "and write report.md (the paper's Table 1 layout, per-class tables, AP curves) and a gallery.",
+            "monodiff9d evaluate --data data/synth --split synthetic_val --checkpoint runs/compact/model.pt "
+            "--out eval_synth",
+            "monodiff9d evaluate --data $MONODIFF9D_DATA --split real_test --checkpoint paper.pt --masks mrcnn "
+            "--depth dinov2_large_depth.npy --iou legacy --out eval_real275",
+        ),
+    )
+    p.add_argument("--data", required=True, metavar="ROOT", help="dataset root (NOCS layout, or the Wild6D root)")
+    p.add_argument("--split", required=True, type=_split, metavar="SPLIT", help=f"{', '.join(NOCS_SPLITS)}, wild6d_<c>")
+    p.add_argument("--checkpoint", required=True, metavar="C", help="pose model: train's model.pt or a checkpoint")
+    p.add_argument(
+        "--depth",
+        default="sensor",
+        metavar="NAME",
+        help="'sensor' (default), a precomputed file suffix (dinov2_depth.npy), or a depth backend "
+        "(synthetic-trained, dinov2-dpt, simulated-lvm, ...)",
+    )
+    p.add_argument("--depth-option", type=_option, action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument(
+        "--masks",
+        default="auto",
+        metavar="NAME",
+        help="auto (default: NOCS Mask R-CNN for real_test and camera_val, ground truth otherwise), gt, mrcnn, "
+        "segmentation (with --masks-dir), or a mask backend (synthetic-trained, maskrcnn, mask-files, ...)",
+    )
+    p.add_argument("--masks-dir", metavar="D", help="folder of segmentation results pickles (--masks segmentation)")
+    p.add_argument("--masks-option", type=_option, action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument(
+        "--iou", choices=IOU_VARIANTS, default="aabb", help="3D IoU variant (default aabb; legacy beside it)"
+    )
+    p.add_argument(
+        "--frames", type=int, default=None, metavar="N", help="a spread-out subset of N frames (default all)"
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the sampling noise, point draws and frame subset")
+    p.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's, 2 in the paper)")
+    p.add_argument("--hypotheses", type=int, default=None, help="pose samples per object, aggregated (default 1)")
+    p.add_argument("--gallery", type=int, default=8, metavar="N", help="frames drawn into the gallery (default 8)")
+    p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes (default 0)")
+    p.add_argument("--device", default=None, help="cpu, cuda, ... (default: CUDA when available)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(run=run)
+
+
+def split_frames(root: str, split: str):
+    """``(frames, model_extents or None, dataset, split)`` of a split name."""
+    if split.startswith("wild6d_"):
+        from monodiff9d.data.wild6d import wild6d_frames
+
+        category = split.removeprefix("wild6d_")
+        return wild6d_frames(root, category), None, "Wild6D", category
+    from monodiff9d.data.nocs import list_path, nocs_frames, split_model_extents
+
+    dataset, sub = NOCS_SPLITS[split]
+    # The official layout lists the frames (<dataset>/<split>_list.txt, as SPD writes it); without a list the
+    # frames on disk are taken, in sorted order.
+    listed = list_path(Path(root), dataset, sub).is_file()
+    frames = nocs_frames(root, dataset, sub, discover=not listed)
+    return frames, split_model_extents(root, dataset, sub, missing_ok=True), dataset, sub
+
+
+def table1(results: dict) -> str:
+    """A markdown table laid out like the paper's Table 1: one row per IoU variant, mAP x 100."""
+    lines = ["| 3D IoU | " + " | ".join(TABLE1) + " |", "|:---|" + "---:|" * len(TABLE1)]
+    for variant, res in results.items():
+        mean = res.headline()["mean"]
+        cells = [f"{100 * mean[k]:.1f}" if k in mean and mean[k] == mean[k] else "–" for k in TABLE1]
+        lines.append(f"| {variant} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def drawn_from_result(res):
+    """Drawing records of an ImageResult's predictions (R = RT / scale, size = scales * scale)."""
+    import numpy as np
+
+    from monodiff9d.drawing import DrawnObject
+
+    out = []
+    for c, RT, sc, score in zip(res.pred_class_ids, res.pred_RTs, res.pred_scales, res.pred_scores, strict=True):
+        scale = float(np.cbrt(np.linalg.det(RT[:3, :3])))
+        if not np.isfinite(scale) or scale <= 0:
+            continue
+        out.append(DrawnObject(int(c), RT[:3, :3] / scale, RT[:3, 3], np.abs(sc) * scale, score=float(score)))
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from monodiff9d.data.io import atomic_write_text
+    from monodiff9d.data.loaders import TestDataset, make_test_loader
+    from monodiff9d.drawing import draw_poses, save_png
+    from monodiff9d.evaluation.metrics import evaluate
+    from monodiff9d.evaluation.report import markdown_table, write_report
+    from monodiff9d.evaluation.results import save_results_dir
+    from monodiff9d.pipeline import MonoDiff9DPipeline
+    from monodiff9d.training.config import DataConfig
+    from monodiff9d.training.trainer import depth_source, spread_subset, validation_mask_source
+
+    for flag, v in (("--steps", args.steps), ("--hypotheses", args.hypotheses), ("--frames", args.frames)):
+        if v is not None and v < 1:
+            raise ValueError(f"{flag}: expected a positive integer, got {v}")
+    if args.gallery < 0 or args.workers < 0:
+        raise ValueError("--gallery and --workers: expected non-negative integers")
+    frames, extents, dataset, sub = split_frames(args.data, args.split)
+    if not frames:
+        raise ValueError(f"--split {args.split}: no frames under {args.data}")
+    frames = [frames[i] for i in spread_subset(len(frames), args.frames, args.seed)]
+    # The same source choices as training validation (DataConfig.depth / val_masks), so the names mean the same.
+    cfg = DataConfig(
+        depth=args.depth,
+        depth_options=dict(args.depth_option),
+        val_root=args.data,
+        val_dataset=dataset,
+        val_split=sub,
+        val_masks=args.masks,
+        val_masks_dir=args.masks_dir,
+        val_masks_options=dict(args.masks_option),
+    )
+    masks_kind = cfg.validation_masks()
+    masks = validation_mask_source(cfg, extents)
+    ds = TestDataset(frames, masks, depth_source(cfg), seed=args.seed, model_extents=extents)
+    loader = make_test_loader(ds, frames_per_batch=4, num_workers=args.workers)
+    pipe = MonoDiff9DPipeline.from_pretrained(args.checkpoint, device=args.device)
+    gen = torch.Generator(device=pipe.device).manual_seed(args.seed)
+
+    bar = None
+    if not args.no_progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(frames), unit="frame", desc="predict")
+
+    def batches():
+        for b in loader:
+            yield b
+            if bar is not None:
+                bar.update(len(b.frames))
+
+    t0 = time.perf_counter()
+    try:
+        results = pipe.predict_frames(batches(), gen, num_inference_steps=args.steps, num_hypotheses=args.hypotheses)
+    finally:
+        if bar is not None:
+            bar.close()
+    predict_s = time.perf_counter() - t0
+    out = Path(args.out)
+    save_results_dir(out / "results", results)
+    variants = [args.iou] + (["legacy"] if args.iou != "legacy" else [])
+    evals = {v: evaluate(results, iou_variant=v) for v in variants}
+    for v, res in evals.items():
+        write_report(res, out if v == args.iou else out / f"iou_{v}")
+
+    gallery = []
+    for i in spread_subset(len(frames), min(args.gallery, len(frames)), args.seed):
+        ref, res = frames[i], results[i]
+        rgb = ref.read_color()
+        name = f"{res.image_id or i}.png"
+        save_png(out / "gallery" / name, draw_poses(rgb, drawn_from_result(res), ref.read_intrinsics()))
+        gallery.append(name)
+
+    skipped = sum(1 for r in results if r.num_pred == 0)
+    n_obj = sum(r.num_pred for r in results)
+    settings = {
+        "data": str(args.data),
+        "split": args.split,
+        "frames": len(frames),
+        "checkpoint": str(args.checkpoint),
+        "provenance_steps": pipe.provenance.get("steps"),
+        "depth": args.depth,
+        "depth_options": dict(args.depth_option),
+        "masks": masks_kind,
+        "masks_options": dict(args.masks_option),
+        "iou": args.iou,
+        "seed": args.seed,
+        "steps": args.steps or pipe.diffusion.sampling_steps,
+        "hypotheses": args.hypotheses or pipe.diffusion.num_hypotheses,
+        "predictions": n_obj,
+        "frames_without_predictions": skipped,
+        "predict_seconds": round(predict_s, 2),
+    }
+    main_res = evals[args.iou]
+    lines = [
+        f"# Evaluation: `{args.checkpoint}` on {args.split}",
+        "",
+        f"{len(frames)} frames of `{args.data}` ({dataset}/{sub}), masks **{masks_kind}**, depth **{args.depth}**, "
+        f"{settings['steps']} DDIM step(s), {settings['hypotheses']} hypothesis(es), seed {args.seed}; "
+        f"{n_obj} predictions in {predict_s:.1f} s.",
+        "",
+        "## mAP (× 100), laid out like the paper's Table 1",
+        "",
+        table1(evals),
+        "`aabb`/`obb`: corrected 3D IoU; `legacy`: the published evaluator, axis bug included (what published "
+        "tables report). See the README's evaluation section.",
+        "",
+        f"## Per class ({args.iou})",
+        "",
+        markdown_table(main_res),
+        "## AP curves",
+        "",
+        "![AP curves](ap_curves.png)",
+        "",
+        "## Gallery (predicted boxes)",
+        "",
+        *[f"![{g}](gallery/{g})" for g in gallery],
+        "",
+        f"Results pickles: `results/` ({len(results)} files); all APs: `metrics.json`"
+        + ("; the legacy IoU report: `iou_legacy/`." if "legacy" in evals and args.iou != "legacy" else "."),
+        "",
+    ]
+    atomic_write_text(out / "settings.json", json.dumps(settings, indent=1))
+    atomic_write_text(out / "report.md", "\n".join(lines))
+    print(table1(evals))
+    print(markdown_table(main_res))
+    print(f"{len(frames)} frames, {n_obj} predictions in {predict_s:.1f} s; report: {out / 'report.md'}")
+    return 0

@@ -1,0 +1,75 @@
+"""``monodiff9d evaluate``: a tiny model on generated frames and on the real REAL275 frame (its NOCS Mask R-CNN
+masks, the published protocol), real files out (results pickles, report, metrics, gallery) parsed and checked."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from PIL import Image
+
+from monodiff9d.cli.main import main
+from monodiff9d.data.synthetic import SynthConfig, generate
+from monodiff9d.evaluation.results import load_results_dir
+
+
+@pytest.fixture(scope="module")
+def synth_val(tmp_path_factory):
+    root = tmp_path_factory.mktemp("synth_eval")
+    generate(root, SynthConfig(split="val", scenes=1, frames_per_scene=3, seed=5, objects=(2, 3)), workers=1)
+    return root
+
+
+def check_outputs(out, n_frames):
+    results = load_results_dir(out / "results")
+    assert len(results) == n_frames
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics and (out / "ap_curves.png").is_file() and (out / "iou_legacy" / "metrics.json").is_file()
+    report = (out / "report.md").read_text()
+    assert "Table 1" in report and "| aabb |" in report and "| legacy |" in report
+    settings = json.loads((out / "settings.json").read_text())
+    gallery = sorted((out / "gallery").iterdir())
+    assert gallery and all(Image.open(g).size == (640, 480) for g in gallery)
+    for g in gallery:
+        assert f"gallery/{g.name}" in report
+    # every AP of the table is a percentage in [0, 100] (or '–' for a class without ground truth)
+    row = next(line for line in report.splitlines() if line.startswith("| aabb |"))
+    for cell in row.strip("|").split("|")[1:]:
+        cell = cell.strip()
+        assert cell == "–" or 0.0 <= float(cell) <= 100.0
+    return results, settings
+
+
+def test_evaluate_generated_split(synth_val, tiny_weights, tmp_path, capsys):
+    out = tmp_path / "eval"
+    args = ["evaluate", "--data", str(synth_val), "--split", "synthetic_val", "--checkpoint", str(tiny_weights)]
+    code = main([*args, "--gallery", "2", "--out", str(out), "--no-progress"])
+    assert code == 0, capsys.readouterr().err
+    results, settings = check_outputs(out, 3)
+    assert settings["masks"] == "gt" and settings["depth"] == "sensor" and settings["predictions"] > 0
+    assert sum(r.num_gt for r in results) == sum(r.num_pred for r in results)  # gt masks: one prediction each
+    assert "frames, " in capsys.readouterr().out
+
+
+def test_evaluate_real_frame_uses_the_published_masks(real275_dir, tiny_weights, tmp_path, capsys):
+    out = tmp_path / "real"
+    args = ["evaluate", "--data", str(real275_dir), "--split", "real_test", "--checkpoint", str(tiny_weights)]
+    code = main([*args, "--out", str(out), "--no-progress"])
+    assert code == 0, capsys.readouterr().err
+    (res,), settings = check_outputs(out, 1)
+    assert settings["masks"] == "mrcnn" and res.num_pred > 0 and res.num_gt > 0
+
+
+def test_evaluate_bad_arguments(synth_val, tiny_weights, tmp_path, capsys):
+    base = ["evaluate", "--data", str(synth_val), "--checkpoint", str(tiny_weights), "--out", str(tmp_path / "x")]
+    assert main([*base, "--split", "real_test"]) == 2
+    assert "Real" in capsys.readouterr().err
+    # camera_val reads the same CAMERA/ folder; its published protocol needs the Mask R-CNN pickles
+    assert main([*base, "--split", "camera_val", "--no-progress"]) == 2
+    assert "mrcnn_results" in capsys.readouterr().err
+    assert main([*base, "--split", "synthetic_val", "--frames", "0"]) == 2
+    assert "--frames" in capsys.readouterr().err
+    assert main([*base, "--split", "synthetic_val", "--masks", "nope"]) == 2
+    assert "nope" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main([*base, "--split", "mars_test"])
