@@ -4,7 +4,7 @@ PYTHON ?= python3.11
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench weights clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -21,6 +21,19 @@ $(VENV)/.installed-test: $(BIN)/python pyproject.toml
 
 demo: $(VENV)/.installed
 	$(BIN)/monodiff9d demo --out demo_output
+
+# The release weights in weights/ (see weights/README.md): the synthetic-trained depth network and segmenter,
+# trained by the project's own commands from the recorded configs and seeds (about 45 minutes on 2 CPU cores).
+weights: $(VENV)/.installed
+	$(BIN)/monodiff9d synth --out data/synth --scenes 40 --frames 5 --split train --seed 100 --workers 2
+	$(BIN)/monodiff9d synth --out data/synth --scenes 8 --frames 5 --split val --seed 101 --workers 2
+	$(BIN)/monodiff9d train-depth --config configs/depth.yaml
+	$(BIN)/monodiff9d synth --out data/synth_seg --scenes 500 --frames 2 --split train --seed 200 --workers 2
+	$(BIN)/monodiff9d synth --out data/synth_seg --scenes 20 --frames 2 --split val --seed 201 --workers 2
+	$(BIN)/monodiff9d train-segmenter --config configs/segmenter.yaml
+	mkdir -p weights
+	cp runs/depth/depth_net.pt weights/depth_net.pt.tmp && mv weights/depth_net.pt.tmp weights/depth_net.pt
+	cp runs/segmenter/segmenter.pt weights/segmenter.pt.tmp && mv weights/segmenter.pt.tmp weights/segmenter.pt
 
 test: $(VENV)/.installed-test
 	$(BIN)/ruff check src tests benchmarks

@@ -1,15 +1,18 @@
-"""The command line: evaluate-results and demo end to end, and clear errors on bad input."""
+"""The command line: evaluate-results and the demo end to end, and clear errors on bad input."""
 
 from __future__ import annotations
 
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from monodiff9d.cli.main import main
 from monodiff9d.evaluation.results import ImageResult, save_results_dir
+
+REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
@@ -59,13 +62,24 @@ def test_bad_iou_variant_is_rejected(tmp_path):
     assert e.value.code == 2
 
 
-def test_demo_runs_end_to_end(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path), "--images", "8", "--seed", "3"]) == 0
+@pytest.mark.skipif(not (REPO / "weights" / "segmenter.pt").is_file(), reason="release weights not built")
+def test_demo_runs_end_to_end_and_reuses_unchanged_steps(tmp_path, capsys):
+    """The real demo, shrunk (1 + 1 scenes, 3 training steps): every step runs, the report has both tables and the
+    real photo; a rerun with the same inputs reuses the training and the evaluations."""
+    args = ["demo", "--out", str(tmp_path), "--steps", "3", "--train-scenes", "1", "--val-scenes", "1"]
+    assert main(args) == 0, capsys.readouterr().err
+    report = (tmp_path / "report.md").read_text()
+    assert report.count("| aabb |") == 2 and report.count("| legacy |") == 2 and "real photo" in report
+    assert (tmp_path / "pose" / "model.pt").is_file() and list((tmp_path / "real").glob("*_poses.png"))
+    for name in ("sensor", "rgb"):
+        assert len(list((tmp_path / f"eval_{name}" / "results").glob("results_*.pkl"))) == 5
+    capsys.readouterr()
+    assert main(args) == 0
     out = capsys.readouterr().out
-    for variant in ("legacy", "aabb", "obb"):
-        assert f"IoU variant: {variant}" in out
-        assert (tmp_path / f"report_{variant}" / "report.md").is_file()
-    assert len(list((tmp_path / "results").glob("results_*.pkl"))) == 8
+    assert "train: inputs unchanged" in out and "evaluate rgb: inputs unchanged" in out
+    args[args.index("--steps") + 1] = "2"
+    assert main(args) == 0  # another input: the model is trained again
+    assert "train: inputs unchanged" not in capsys.readouterr().out
 
 
 def test_console_script_entry_point():

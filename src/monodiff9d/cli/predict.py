@@ -248,6 +248,16 @@ def read_depth_file(path: str, shape: tuple[int, int]):
         return read_depth_array(p, shape)
     if p.suffix.lower() != ".png":
         raise ValueError(f"--depth-file {p}: expected a 16-bit millimetre .png or a metres .npy")
+    from PIL import Image
+
+    try:
+        with Image.open(p) as im:
+            mode = im.mode
+    except OSError as e:
+        raise ValueError(f"--depth-file {p}: not a readable PNG ({e})") from e
+    if mode not in ("I;16", "I;16B", "I;16L", "I;16N", "I"):
+        # An RGB-D camera's depth is one 16-bit channel; a colour PNG here is almost surely the wrong file.
+        raise ValueError(f"--depth-file {p}: image mode {mode!r}; expected a 16-bit single-channel PNG (millimetres)")
     d = read_depth(p)
     if d.shape != tuple(shape):
         raise ValueError(f"--depth-file {p}: the depth is {d.shape[1]}x{d.shape[0]}, the image {shape[1]}x{shape[0]}")
@@ -366,7 +376,9 @@ def run(args: argparse.Namespace) -> int:
                 if args.side_view:
                     save_png(out_dir / f"{name}_side.png", side_view(pts, drawn(out)))
             total += len(out.objects)
-            line = f"{path}: {len(out.objects)} object(s)" + "".join(
+            skipped = [r for j, r in out.skipped if j >= 0]
+            why = f" ({len(skipped)} of {out.num_detections} skipped: {skipped[0]})" if skipped else ""
+            line = f"{path}: {len(out.objects)} object(s){why}" + "".join(
                 f"\n  {o.name:7s} score {o.score:.2f}  t = ({o.translation[0]:+.3f}, {o.translation[1]:+.3f}, "
                 f"{o.translation[2]:+.3f}) m  size = ({o.size[0]:.3f}, {o.size[1]:.3f}, {o.size[2]:.3f}) m"
                 for o in out.objects
