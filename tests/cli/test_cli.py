@@ -5,14 +5,12 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
 from monodiff9d.cli.main import main
+from monodiff9d.cli.weights import weights_dir
 from monodiff9d.evaluation.results import ImageResult, save_results_dir
-
-REPO = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +60,7 @@ def test_bad_iou_variant_is_rejected(tmp_path):
     assert e.value.code == 2
 
 
-@pytest.mark.skipif(not (REPO / "weights" / "segmenter.pt").is_file(), reason="release weights not built")
+@pytest.mark.skipif(not (weights_dir() / "segmenter.pt").is_file(), reason="release weights not built")
 def test_demo_runs_end_to_end_and_reuses_unchanged_steps(tmp_path, capsys):
     """The real demo, shrunk (1 + 1 scenes, 3 training steps): every step runs, the report has both tables and the
     real photo; a rerun with the same inputs reuses the training and the evaluations."""

@@ -73,3 +73,30 @@ def test_evaluate_bad_arguments(synth_val, tiny_weights, tmp_path, capsys):
     assert "nope" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main([*base, "--split", "mars_test"])
+
+
+def test_predict_on_a_generated_frame(synth_val, tiny_weights, tmp_path, capsys):
+    """predict on a generated image with its own depth PNG and instance PNG: one pose per listed instance."""
+    import numpy as np
+
+    from monodiff9d.data.io import read_color, read_mask, read_meta
+
+    color = sorted(synth_val.glob("CAMERA/val/*/*_color.png"))[0]
+    stem = str(color).removesuffix("_color.png")
+    imap = read_mask(f"{stem}_mask.png")
+    cats = {str(i): int(c) for i, c, _ in read_meta(f"{stem}_meta.txt") if np.any(imap == i)}
+    (tmp_path / "cats.json").write_text(json.dumps(cats))
+    args = ["predict", str(color), "--camera", "camera25", "--checkpoint", str(tiny_weights)]
+    args += [
+        "--depth-file",
+        f"{stem}_depth.png",
+        "--masks",
+        f"{stem}_mask.png",
+        "--categories",
+        str(tmp_path / "cats.json"),
+    ]
+    assert main([*args, "--out", str(tmp_path / "p")]) == 0, capsys.readouterr().err
+    d = json.loads((tmp_path / "p" / f"{color.stem}.json").read_text())
+    assert len(d["objects"]) == len(cats) and d["intrinsics"]["fx"] == 577.5
+    drawn = read_color(tmp_path / "p" / f"{color.stem}_poses.png")
+    assert drawn.shape == read_color(color).shape and (drawn != read_color(color)).any()

@@ -117,7 +117,9 @@ def run(args: argparse.Namespace) -> int:
 
     # 2. the pose model (skipped when config, overrides and data are unchanged)
     pose = out / "pose"
+    # No validation during training: the evaluate steps below score the finished model on the whole val split.
     sets = [f"out_dir={pose}", f"data.synthetic_root={data}", f"data.val_root={data}", "tensorboard=false"]
+    sets.append("val_every=null")
     if args.steps:
         sets.append(f"max_steps={args.steps}")
     digest = _digest(config.read_text(), sets, json.loads(dataset_json.read_text()).get("splits"))
@@ -175,6 +177,7 @@ def _report(out: Path, image: Path, times: dict[str, float], total: float, args:
     pose = json.loads((out / "eval_sensor" / "settings.json").read_text())
     real = json.loads(next((out / "real").glob("*.json")).read_text())
     stem = next((out / "real").glob("*_poses.png")).name
+    side = next((out / "real").glob("*_side.png")).name
     lines = [
         "# monodiff9d demo",
         "",
@@ -213,6 +216,8 @@ def _report(out: Path, image: Path, times: dict[str, float], total: float, args:
         "wrong boxes; this shows the command, not sim-to-real accuracy.",
         "",
         f"![real photo](real/{stem})",
+        "",
+        f"Seen from the side (depth estimated by the release depth network): ![side view](real/{side})",
         "",
         "## What these numbers mean",
         "",
