@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from tiny_models import tiny_pose_net
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("MONODIFF9D_SHARED", REPO.parent / "shared"))
 
@@ -26,32 +28,6 @@ def golden_dir(shared_dir: Path) -> Path:
 @pytest.fixture(scope="session")
 def real275_dir(shared_dir: Path) -> Path:
     return shared_dir / "data" / "real275"
-
-
-# A tiny randomly initialised network of the compact layout (fast), for the inference-path tests.
-TINY_MODEL = {
-    "depth": 1,
-    "global_dim": 32,
-    "pose_embed_dim": 16,
-    "time_dim": 16,
-    "fusion_heads": 4,
-    "num_heads": 4,
-    "head_hidden": (32,),
-    "pointnet_widths": (16, 32),
-    "tnet_conv_widths": (16, 32),
-    "tnet_fc_widths": (16,),
-}
-
-
-def tiny_pose_net(**overrides):
-    """The tiny network (seeded), in eval mode."""
-    import torch
-
-    from monodiff9d.model.config import ModelConfig
-    from monodiff9d.model.network import MonoDiff9DNet
-
-    torch.manual_seed(0)
-    return MonoDiff9DNet(ModelConfig.preset("compact", **TINY_MODEL, **overrides)).eval()
 
 
 @pytest.fixture(scope="session")

@@ -19,20 +19,10 @@ from monodiff9d.model.checkpoint import load_checkpoint
 from monodiff9d.model.config import ModelConfig
 from monodiff9d.training.config import DataConfig, OptimConfig, TrainConfig
 from monodiff9d.training.trainer import Trainer
+from tiny_models import TINY_MODEL
 
 # A deliberately small network so these tests stay quick; the compact preset's layout otherwise.
-TINY = {
-    "depth": 1,
-    "global_dim": 32,
-    "pose_embed_dim": 16,
-    "time_dim": 16,
-    "fusion_heads": 4,
-    "num_heads": 4,
-    "head_hidden": (32,),
-    "pointnet_widths": (16, 32),
-    "tnet_conv_widths": (16, 32),
-    "tnet_fc_widths": (16,),
-}
+TINY = TINY_MODEL
 
 
 def tiny_config(root, out_dir, **kw) -> TrainConfig:

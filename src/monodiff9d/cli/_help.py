@@ -22,3 +22,17 @@ def command_help(description: str, *examples: str) -> dict[str, Any]:
         "epilog": "\n".join([header, *(f"  {e}" for e in examples)]) if examples else None,
         "formatter_class": argparse.RawDescriptionHelpFormatter,
     }
+
+
+def key_value(text: str) -> tuple[str, object]:
+    """An argparse ``type`` for ``KEY=VALUE`` backend options: the value is read as JSON when it parses
+    (numbers, true/false, lists), else kept as a string."""
+    import json
+
+    key, sep, value = text.partition("=")
+    if not sep or not key.isidentifier():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE with KEY an option name, got {text!r}")
+    try:
+        return key, json.loads(value)
+    except ValueError:
+        return key, value

@@ -12,7 +12,7 @@ import argparse
 import json
 import os
 
-from monodiff9d.cli._help import command_help
+from monodiff9d.cli._help import command_help, key_value
 from monodiff9d.constants import DATA_ENV
 
 
@@ -33,16 +33,6 @@ def _split(text: str) -> str:
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
     return f"{d}/{s}"
-
-
-def _option(text: str) -> tuple[str, object]:
-    key, sep, value = text.partition("=")
-    if not sep or not key.isidentifier():
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE with KEY an option name, got {text!r}")
-    try:
-        return key, json.loads(value)
-    except ValueError:
-        return key, value
 
 
 def _positive(text: str) -> int:
@@ -90,7 +80,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     c.add_argument("--dtype", default=None, help="e.g. float16 (passed as option 'dtype')")
     c.add_argument(
         "--option",
-        type=_option,
+        type=key_value,
         action="append",
         default=[],
         metavar="KEY=VALUE",

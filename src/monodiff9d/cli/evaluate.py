@@ -13,7 +13,7 @@ import json
 import time
 from pathlib import Path
 
-from monodiff9d.cli._help import command_help
+from monodiff9d.cli._help import command_help, key_value
 from monodiff9d.constants import IOU_VARIANTS
 
 #: split name -> (dataset, split) of the NOCS layout; ``wild6d_<category>`` is handled apart.
@@ -27,16 +27,6 @@ NOCS_SPLITS = {
 }
 #: The columns of the paper's Table 1 (mAP over the six classes).
 TABLE1 = ("IoU25", "IoU50", "IoU75", "5°2cm", "5°5cm", "10°2cm", "10°5cm", "10°10cm")
-
-
-def _option(text: str) -> tuple[str, object]:
-    key, sep, value = text.partition("=")
-    if not sep or not key.isidentifier():
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE with KEY an option name, got {text!r}")
-    try:
-        return key, json.loads(value)
-    except ValueError:
-        return key, value
 
 
 def _split(text: str) -> str:
@@ -69,7 +59,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="'sensor' (default), a precomputed file suffix (dinov2_depth.npy), or a depth backend "
         "(synthetic-trained, dinov2-dpt, simulated-lvm, ...)",
     )
-    p.add_argument("--depth-option", type=_option, action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--depth-option", type=key_value, action="append", default=[], metavar="KEY=VALUE")
     p.add_argument(
         "--masks",
         default="auto",
@@ -78,7 +68,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "segmentation (with --masks-dir), or a mask backend (synthetic-trained, maskrcnn, mask-files, ...)",
     )
     p.add_argument("--masks-dir", metavar="D", help="folder of segmentation results pickles (--masks segmentation)")
-    p.add_argument("--masks-option", type=_option, action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--masks-option", type=key_value, action="append", default=[], metavar="KEY=VALUE")
     p.add_argument(
         "--iou", choices=IOU_VARIANTS, default="aabb", help="3D IoU variant (default aabb; legacy beside it)"
     )

@@ -14,7 +14,7 @@ import json
 import os
 from pathlib import Path
 
-from monodiff9d.cli._help import command_help
+from monodiff9d.cli._help import command_help, key_value
 from monodiff9d.cli.weights import default_weight
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".webp")
@@ -28,16 +28,6 @@ EXAMPLES = (
     "monodiff9d predict 'scenes/*/*_color.png' --camera real275 --checkpoint model.pt --depth dinov2-dpt "
     "--depth-option size=large --depth-option model=/models/dpt-dinov2-large-nyu --out out",
 )
-
-
-def _option(text: str) -> tuple[str, object]:
-    key, sep, value = text.partition("=")
-    if not sep or not key.isidentifier():
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE with KEY an option name, got {text!r}")
-    try:
-        return key, json.loads(value)
-    except ValueError:
-        return key, value
 
 
 def _intrinsics(text: str) -> tuple[float, float, float, float]:
@@ -82,7 +72,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="depth backend of the perception registry (default: synthetic-trained with the release depth network)",
     )
     depth.add_argument("--depth-file", metavar="F", help="a depth map for the (single) image: 16-bit mm PNG or .npy m")
-    p.add_argument("--depth-option", type=_option, action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--depth-option", type=key_value, action="append", default=[], metavar="KEY=VALUE")
     masks = p.add_mutually_exclusive_group()
     masks.add_argument(
         "--segmenter",
@@ -95,7 +85,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="masks for the (single) image: an instance-id PNG (with --categories) or a NOCS Mask R-CNN results .pkl",
     )
     p.add_argument("--categories", metavar="F", help="JSON/TXT mapping the instance ids of --masks to categories")
-    p.add_argument("--segmenter-option", type=_option, action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--segmenter-option", type=key_value, action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--min-score", type=float, default=0.0, help="drop detections below this score")
     p.add_argument("--steps", type=int, default=None, help="DDIM steps (default: the model's, 2 in the paper)")
     p.add_argument("--hypotheses", type=int, default=None, help="pose samples per object, aggregated (default 1)")

@@ -1,0 +1,31 @@
+"""A tiny randomly initialised pose network of the compact layout (fast), shared by the tests that need one.
+
+Imported by basename (``from tiny_models import TINY_MODEL``): pytest puts ``tests/`` on ``sys.path`` for the root
+conftest.
+"""
+
+from __future__ import annotations
+
+TINY_MODEL = {
+    "depth": 1,
+    "global_dim": 32,
+    "pose_embed_dim": 16,
+    "time_dim": 16,
+    "fusion_heads": 4,
+    "num_heads": 4,
+    "head_hidden": (32,),
+    "pointnet_widths": (16, 32),
+    "tnet_conv_widths": (16, 32),
+    "tnet_fc_widths": (16,),
+}
+
+
+def tiny_pose_net(**overrides):
+    """The tiny network (seeded), in eval mode."""
+    import torch
+
+    from monodiff9d.model.config import ModelConfig
+    from monodiff9d.model.network import MonoDiff9DNet
+
+    torch.manual_seed(0)
+    return MonoDiff9DNet(ModelConfig.preset("compact", **TINY_MODEL, **overrides)).eval()
