@@ -78,7 +78,7 @@ def _step(name: str, cmd: list[str], log: Path) -> float:
     dt = time.perf_counter() - t0
     if r.returncode != 0:
         tail = log.read_text(errors="replace").strip().splitlines()[-3:]
-        raise RuntimeError(f"demo step '{name}' failed (exit {r.returncode}); see {log}: " + " | ".join(tail))
+        raise ChildProcessError(f"demo step '{name}' failed (exit {r.returncode}); see {log}: " + " | ".join(tail))
     print(f"[demo] {name}: done in {dt:.0f} s", flush=True)
     return dt
 
