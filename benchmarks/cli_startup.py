@@ -5,8 +5,8 @@ writes the ``cli_startup`` section of docs/benchmarks.md.
 
 Each command runs as ``python -m monodiff9d.cli.main ...`` in a fresh process with this checkout's ``src``
 first on PYTHONPATH (what the ``monodiff9d`` console script runs); the median of ``--repeats`` runs after
-one warm-up. ``evaluate-results`` reads 100 simulated images (the ``demo`` set: ``simulate_results(100,
-seed 0)``), once printing the tables only and once also writing the report with its AP plots (``--out``).
+one warm-up. ``evaluate-results`` reads 100 simulated images (``simulate_results(100)``,
+seed 0), once printing the tables only and once also writing the report with its AP plots (``--out``).
 ``--compare`` times the same commands with another checkout's ``src`` (e.g. an older commit from
 ``git archive REV src | tar -x -C /tmp/rev``) in the same run, for a before/after on one machine.
 """
@@ -81,8 +81,8 @@ def main() -> int:
             f"Machine: {machine()}.{' ' + args.note if args.note else ''} "
             "Whole processes (`python -m monodiff9d.cli.main ...`, what the `monodiff9d` script runs), "
             f"median of {args.repeats} after a warm-up. `evaluate-results` reads {IMAGES} simulated "
-            "images (the demo's set), `--iou aabb`; 'report + plots' adds `--out` (report.md, metrics.json, "
-            "ap_curves.png).",
+            "images (`simulate_results(100)`, seed 0), `--iou aabb`; 'report + plots' adds `--out` "
+            "(report.md, metrics.json, ap_curves.png).",
             "",
             "Rerun: `.venv/bin/python benchmarks/cli_startup.py` (add `--compare OLD/src --compare-label NAME` to time "
             "another checkout in the same run).",
