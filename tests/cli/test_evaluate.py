@@ -49,6 +49,9 @@ def test_evaluate_generated_split(synth_val, tiny_weights, tmp_path, capsys):
     assert settings["masks"] == "gt" and settings["depth"] == "sensor" and settings["predictions"] > 0
     assert sum(r.num_gt for r in results) == sum(r.num_pred for r in results)  # gt masks: one prediction each
     assert "frames, " in capsys.readouterr().out
+    # a second run into the same folder with fewer frames leaves exactly its own results and gallery
+    assert main([*args, "--frames", "2", "--gallery", "1", "--out", str(out), "--no-progress"]) == 0
+    assert len(list((out / "results").iterdir())) == 2 and len(list((out / "gallery").iterdir())) == 1
 
 
 def test_evaluate_real_frame_uses_the_published_masks(real275_dir, tiny_weights, tmp_path, capsys):

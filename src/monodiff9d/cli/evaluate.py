@@ -128,6 +128,22 @@ def drawn_from_result(res):
     return out
 
 
+def _replace_dir(target: Path, fill) -> None:
+    """Fill a fresh folder beside ``target``, then put it in ``target``'s place (the old one removed)."""
+    import shutil
+
+    partial = target.with_name(f".{target.name}.partial")
+    shutil.rmtree(partial, ignore_errors=True)
+    partial.mkdir(parents=True)
+    fill(partial)
+    old = target.with_name(f".{target.name}.old")
+    shutil.rmtree(old, ignore_errors=True)
+    if target.exists():
+        target.rename(old)
+    partial.rename(target)
+    shutil.rmtree(old, ignore_errors=True)
+
+
 def run(args: argparse.Namespace) -> int:
     import torch
 
@@ -188,19 +204,24 @@ def run(args: argparse.Namespace) -> int:
             bar.close()
     predict_s = time.perf_counter() - t0
     out = Path(args.out)
-    save_results_dir(out / "results", results)
+    # results/ and gallery/ hold exactly this run's files: written beside, then swapped in for the old ones.
+    _replace_dir(out / "results", lambda d: save_results_dir(d, results))
     variants = [args.iou] + (["legacy"] if args.iou != "legacy" else [])
     evals = {v: evaluate(results, iou_variant=v) for v in variants}
     for v, res in evals.items():
         write_report(res, out if v == args.iou else out / f"iou_{v}")
 
-    gallery = []
-    for i in spread_subset(len(frames), min(args.gallery, len(frames)), args.seed):
-        ref, res = frames[i], results[i]
-        rgb = ref.read_color()
-        name = f"{res.image_id or i}.png"
-        save_png(out / "gallery" / name, draw_poses(rgb, drawn_from_result(res), ref.read_intrinsics()))
-        gallery.append(name)
+    gallery: list[str] = []
+
+    def draw_gallery(folder: Path) -> None:
+        folder.mkdir(parents=True, exist_ok=True)
+        for i in spread_subset(len(frames), min(args.gallery, len(frames)), args.seed):
+            ref, res = frames[i], results[i]
+            name = f"{res.image_id or i}.png"
+            save_png(folder / name, draw_poses(ref.read_color(), drawn_from_result(res), ref.read_intrinsics()))
+            gallery.append(name)
+
+    _replace_dir(out / "gallery", draw_gallery)
 
     skipped = sum(1 for r in results if r.num_pred == 0)
     n_obj = sum(r.num_pred for r in results)
