@@ -301,6 +301,8 @@ class MonoDiff9DPipeline:
         self.point_seed = int(point_seed)
         self.min_score = float(min_score)
         self._schedulers: dict[int, Any] = {}
+        #: how the weights were made (steps, seed, git commit, training config), as stored in the weights file
+        self.provenance: dict[str, Any] = {}
 
     # --- construction -----------------------------------------------------------------------------
     @classmethod
@@ -340,8 +342,6 @@ class MonoDiff9DPipeline:
         pipe = cls(model.eval(), diffusion, depth=depth, segmenter=segmenter, **kwargs)
         pipe.provenance = dict(ck.get("provenance") or {})
         return pipe.to(device)
-
-    provenance: dict[str, Any] = {}  # noqa: RUF012 - replaced per instance by from_pretrained; read-only default
 
     @property
     def device(self) -> torch.device:
