@@ -70,6 +70,94 @@ def test_missing_and_corrupt_files(tmp_path):
         load_pickle(bad)
 
 
+# --------------------------------------------------------------------------------------------------
+# What a pickle may make the unpickler allocate is bounded by its own size.
+# --------------------------------------------------------------------------------------------------
+
+# 42 bytes: builtins.bytearray(2**58), protocol 4 opcodes written by hand (MemoryError before the bound).
+BYTEARRAY_BOMB = (
+    b"\x80\x04\x8c\x08builtins\x94\x8c\x09bytearray\x94\x93\x94\x8a\x08"
+    + (2**58).to_bytes(8, "little")
+    + b"\x85\x94R\x94."
+)
+
+
+class _Claim:
+    """Pickles as ``reduce`` (no code of its own runs at load): a forged array or call."""
+
+    def __init__(self, reduce):
+        self._reduce = reduce
+
+    def __reduce__(self):
+        return self._reduce
+
+
+def _forged_array(shape, dtype, data):
+    func, args, _ = np.zeros(1).__reduce__()  # numpy's own (_reconstruct, (ndarray, (0,), b'b'))
+    return pickle.dumps(_Claim((func, args, (1, shape, np.dtype(dtype), False, data))), protocol=4)
+
+
+def test_size_argument_bomb_is_refused(tmp_path):
+    assert len(BYTEARRAY_BOMB) == 42
+    with pytest.raises(UnsafePickleError, match=r"bomb\.pkl: refusing bytearray\(288230376151711744\)"):
+        loads_pickle(BYTEARRAY_BOMB, source="bomb.pkl")
+    # ...and the other ways of asking for memory by a size argument.
+    for claim in [(bytearray, (2**40,)), (np.ndarray, ((10**12,),)), (bytearray, ("x" * 10, "utf-16"))]:
+        with pytest.raises(UnsafePickleError, match=r"x\.pkl: refusing"):
+            loads_pickle(pickle.dumps(_Claim(claim), protocol=4), source="x.pkl")
+    # A refusal is a ValueError too: the command line prints it as one line, exit code 2.
+    from monodiff9d.cli.main import main
+
+    (tmp_path / "results_0000.pkl").write_bytes(BYTEARRAY_BOMB)
+    assert main(["evaluate-results", str(tmp_path)]) == 2
+
+
+@pytest.mark.parametrize("dtype", ["f8", "O"])
+def test_array_larger_than_its_file_is_refused(dtype):
+    # The state claims 10^12 elements; numpy would allocate the object array before checking the data.
+    data = _forged_array((10**12,), dtype, b"\0" * 8 if dtype == "f8" else [0])
+    with pytest.raises(UnsafePickleError, match=r"a\.pkl: refusing a numpy array of shape \(1000000000000,\).*needs"):
+        loads_pickle(data, source="a.pkl")
+    func, _, _ = np.zeros(1).__reduce__()
+    with pytest.raises(UnsafePickleError, match="refusing a numpy array"):
+        loads_pickle(pickle.dumps(_Claim((func, (np.ndarray, (10**12,), b"b"))), protocol=4), source="a.pkl")
+    # The same forged pickle with a shape its data fits loads.
+    small = loads_pickle(_forged_array((1,), dtype, b"\0" * 8 if dtype == "f8" else [0]))
+    assert small.shape == (1,) and small.dtype == np.dtype(dtype)
+
+
+def test_repeated_copies_are_charged():
+    # 2000 sets, each a copy of one memoised 20000-item list: 320 MB from a 60 kB file.
+    items = list(range(20000))
+    sets = [_Claim((set, (items,))) for _ in range(2000)]
+    data = pickle.dumps(sets, protocol=4)
+    assert len(data) < 100_000
+    with pytest.raises(UnsafePickleError, match="refusing a set: it needs 160000 bytes"):
+        loads_pickle(data, source="s.pkl")
+
+
+def test_truncated_and_fuzzed_real_pickles_are_value_errors(real275_dir):
+    data = (real275_dir / "mrcnn_results/real_test/results_test_scene_4_0004.pkl").read_bytes()
+    for cut in (0, 1, 2, 17, 100, len(data) // 3, len(data) // 2, len(data) - 1):
+        with pytest.raises(ValueError, match=r"results_x\.pkl: not a readable pickle .*expected a complete"):
+            loads_pickle(data[:cut], source="results_x.pkl")
+    label = (real275_dir / "Real/test/scene_4/0004_label.pkl").read_bytes()
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        b = bytearray(label)
+        for i in rng.integers(0, len(b), size=int(rng.integers(1, 4))):
+            b[i] = int(rng.integers(0, 256))
+        try:
+            loads_pickle(bytes(b), source="f.pkl")
+        except ValueError as e:  # UnsafePickleError is one too; nothing else may escape
+            assert str(e).startswith("f.pkl: ")
+
+
+def test_huge_memo_index_allocates_nothing():
+    # LONG_BINPUT 2**32 - 1: the C unpickler sizes its memo array by the index (32 GiB).
+    assert loads_pickle(b"\x80\x04N" + b"r" + (2**32 - 1).to_bytes(4, "little") + b".") is None
+
+
 def test_atomic_write_leaves_nothing_half_written(tmp_path):
     target = tmp_path / "out.bin"
     target.write_bytes(b"old")

@@ -3,7 +3,10 @@
 Pickles are the lingua franca of the NOCS ecosystem (labels, model points, Mask R-CNN and result
 files), often written by Python 2 research code. Unpickling arbitrary files executes code, so
 :func:`load_pickle` admits only numpy arrays/dtypes/scalars and plain builtin containers; any
-other global raises :class:`UnsafePickleError` naming the file and the rejected global.
+other global raises :class:`UnsafePickleError` naming the file and the rejected global. What the allowed
+globals may allocate is bounded by the file's size (:class:`_RestrictedUnpickler`): a 40-byte pickle cannot
+ask for ``bytearray(2**58)`` or a 10^12-element array. Anything else that goes wrong while unpickling
+(truncation, ``MemoryError``, ``OverflowError``, ``RecursionError``, ...) is a ``ValueError`` naming the file.
 """
 
 from __future__ import annotations
@@ -11,19 +14,23 @@ from __future__ import annotations
 import codecs
 import contextlib
 import io
+import math
 import os
 import pickle
 import tempfile
 from collections import OrderedDict
 from collections.abc import Iterator, Mapping
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, ClassVar
 
 import numpy as np
 
 
-class UnsafePickleError(pickle.UnpicklingError):
-    """A pickle referenced a global outside the allow-list."""
+class UnsafePickleError(pickle.UnpicklingError, ValueError):
+    """A pickle referenced a global outside the allow-list, or asked for more memory than its size allows.
+
+    A ``ValueError`` too, so that every command reports it as one line like any other bad input.
+    """
 
 
 def _numpy_reconstruct() -> Any:
@@ -64,13 +71,53 @@ _ALLOWED: dict[tuple[str, str], Any] = {
     # a pure function returning bytes, no code is run.
     ("_codecs", "encode"): codecs.encode,
 }
+_RECONSTRUCT = _numpy_reconstruct()
+_SCALAR = _numpy_scalar()
+_LATIN1 = frozenset({"latin1", "latin-1", "latin_1", "iso-8859-1", "iso8859-1", "iso_8859_1", "l1"})
+#: Bytes a pickle may make its allowed callables allocate: this many times its own size, plus ALLOC_SLACK.
+ALLOC_FACTOR = 8
+ALLOC_SLACK = 1 << 20
 
 
-class _RestrictedUnpickler(pickle.Unpickler):
-    def __init__(self, file: Any, source: str) -> None:
+def _call_repr(func: Any, args: tuple) -> str:
+    name = getattr(func, "__name__", type(func).__name__)
+    try:
+        text = ", ".join(repr(a) for a in args)
+    except Exception:  # e.g. an int too long to print
+        text = "..."
+    return f"{name}({text[:80]}{'...' if len(text) > 80 else ''})"
+
+
+def _array_nbytes(shape: Any, dtype: Any) -> int:
+    """Bytes of an array of ``shape`` and ``dtype`` (Python ints: no overflow); ValueError if not a shape."""
+    dims = (shape,) if isinstance(shape, (int, np.integer)) else shape
+    if not isinstance(dims, (tuple, list)) or not all(
+        isinstance(n, (int, np.integer)) and not isinstance(n, bool) and n >= 0 for n in dims
+    ):
+        raise ValueError(f"array shape {shape!r} is not a tuple of non-negative integers")
+    return math.prod(int(n) for n in dims) * np.dtype(dtype).itemsize
+
+
+class _RestrictedUnpickler(pickle._Unpickler):  # type: ignore[name-defined]  # the pure-Python unpickler
+    """The allow-list of :data:`_ALLOWED`, and a bound on what the allowed callables allocate.
+
+    The pure-Python unpickler is used because every call (REDUCE, NEWOBJ, INST/OBJ) and every BUILD
+    of an array goes through a method here (the C unpickler calls them internally; its memo is also
+    an array a 10-byte pickle can ask to be 32 GiB). Calls whose result size is set by an argument
+    (``bytearray(n)``, ``numpy.ndarray(shape)``) are refused; copies (``set(list)``,
+    ``bytearray(bytes)``), the arrays numpy reconstructs and their states are charged against a budget
+    of :data:`ALLOC_FACTOR` times the pickle's size plus :data:`ALLOC_SLACK`: the data of a real array is
+    inside the pickle, so an array that needs more cannot come from that file.
+    """
+
+    dispatch: ClassVar[dict[int, Any]] = dict(pickle._Unpickler.dispatch)  # type: ignore[attr-defined]
+
+    def __init__(self, file: Any, source: str, size: int) -> None:
         # latin1 decodes Python 2 str payloads of numpy arrays byte for byte.
         super().__init__(file, encoding="latin1")
         self._source = source
+        self._size = size
+        self._budget = ALLOC_FACTOR * size + ALLOC_SLACK
 
     def find_class(self, module: str, name: str) -> Any:
         obj = _ALLOWED.get((module, name))
@@ -85,13 +132,106 @@ class _RestrictedUnpickler(pickle.Unpickler):
             )
         return obj
 
+    # -- the bound -----------------------------------------------------------------------------------
+    def _refuse(self, what: str) -> UnsafePickleError:
+        return UnsafePickleError(
+            f"{self._source}: refusing {what}; expected a data pickle of numpy arrays and builtins"
+        )
+
+    def _charge(self, nbytes: int, what: str) -> None:
+        if nbytes > self._budget:
+            cap = ALLOC_FACTOR * self._size + ALLOC_SLACK
+            raise self._refuse(
+                f"{what}: it needs {nbytes} bytes, more than a {self._size}-byte pickle can hold "
+                f"(at most {cap} bytes in all)"
+            )
+        self._budget -= nbytes
+
+    def _check_call(self, func: Any, args: tuple, kwargs: Mapping[str, Any] | None = None) -> None:
+        """Refuse or charge a call of an allowed global (``func(*args)`` or ``func.__new__(func, *args)``)."""
+        if kwargs:
+            raise self._refuse(f"keyword arguments to {getattr(func, '__name__', func)!r}")
+        if func is np.ndarray:
+            raise self._refuse(
+                "numpy.ndarray(shape) (it allocates from a size argument; arrays are rebuilt by _reconstruct)"
+            )
+        if func is _RECONSTRUCT:
+            if len(args) != 3 or args[0] is not np.ndarray:
+                raise self._refuse(f"numpy {_call_repr(func, args)} (expected (numpy.ndarray, shape, dtype))")
+            self._charge(_array_nbytes(args[1], args[2]), f"a numpy array of shape {args[1]!r:.60}")
+        elif func is _SCALAR:
+            if args and isinstance(args[0], np.dtype):
+                self._charge(args[0].itemsize, f"a numpy scalar of {args[0]}")
+        elif func is bytearray:
+            ok = not args or (len(args) == 1 and isinstance(args[0], (bytes, bytearray)))
+            ok = ok or (len(args) == 2 and isinstance(args[0], str) and str(args[1]).lower() in _LATIN1)
+            if not ok:
+                raise self._refuse(f"{_call_repr(func, args)} (only a copy of bytes or a latin-1 string; never a size)")
+            self._charge(len(args[0]) if args else 0, "a bytearray")
+        elif func is codecs.encode:
+            if len(args) != 2 or not isinstance(args[0], str) or str(args[1]).lower() not in _LATIN1:
+                raise self._refuse(f"_codecs.{_call_repr(func, args)} (only a string to latin-1 bytes)")
+            self._charge(len(args[0]), "bytes")
+        elif func is set or func is frozenset or func is OrderedDict:
+            if len(args) > 1 or (args and not hasattr(args[0], "__len__")):
+                raise self._refuse(f"{_call_repr(func, args)} (expected at most one sized collection)")
+            self._charge(8 * len(args[0]) if args else 0, f"a {func.__name__}")
+        elif func is complex or func is slice or (isinstance(func, type) and issubclass(func, np.dtype)):
+            pass  # small, fixed-size results
+        else:
+            raise self._refuse(f"to call a {type(func).__name__} (only the allowed numpy and builtin types)")
+
+    def load_reduce(self) -> None:
+        stack = self.stack
+        args = stack.pop()
+        func = stack[-1]
+        self._check_call(func, args)
+        stack[-1] = func(*args)
+
+    dispatch[pickle.REDUCE[0]] = load_reduce
+
+    def load_newobj(self) -> None:
+        args = self.stack.pop()
+        cls = self.stack.pop()
+        self._check_call(cls, args)
+        self.append(cls.__new__(cls, *args))
+
+    dispatch[pickle.NEWOBJ[0]] = load_newobj
+
+    def load_newobj_ex(self) -> None:
+        kwargs = self.stack.pop()
+        args = self.stack.pop()
+        cls = self.stack.pop()
+        self._check_call(cls, args, kwargs)
+        self.append(cls.__new__(cls, *args, **kwargs))
+
+    dispatch[pickle.NEWOBJ_EX[0]] = load_newobj_ex
+
+    def _instantiate(self, klass: Any, args: tuple) -> None:  # INST and OBJ (protocols 0 and 1)
+        self._check_call(klass, tuple(args))
+        super()._instantiate(klass, args)
+
+    def load_build(self) -> None:
+        inst = self.stack[-2]
+        if isinstance(inst, np.ndarray):
+            state = self.stack[-1]
+            if not isinstance(state, tuple) or len(state) not in (4, 5):
+                raise ValueError(f"numpy array state is not (version, shape, dtype, is_fortran, data): {state!r:.80}")
+            shape, dtype = state[-4], state[-3]
+            self._charge(_array_nbytes(shape, dtype), f"a numpy array of shape {shape!r:.60} and dtype {dtype}")
+        super().load_build()
+
+    dispatch[pickle.BUILD[0]] = load_build
+
 
 def load_pickle(path: str | os.PathLike[str]) -> Any:
-    """Load a data pickle safely (numpy and builtin types only).
+    """Load a data pickle safely (numpy and builtin types only, allocations bounded by the file's size).
 
     Raises:
         FileNotFoundError: the file does not exist.
-        UnsafePickleError: the pickle references any other global.
+        UnsafePickleError: the pickle references any other global, calls an allowed one in a way that
+            allocates from a size argument, or describes more data than it can hold (see
+            :class:`_RestrictedUnpickler`); a ``ValueError`` too.
         ValueError: the file is not a readable pickle (truncated, corrupt).
     """
     path = Path(path)
@@ -102,13 +242,20 @@ def load_pickle(path: str | os.PathLike[str]) -> Any:
 
 
 def loads_pickle(data: bytes, source: str = "<bytes>") -> Any:
-    """:func:`load_pickle` for bytes already in memory."""
+    """:func:`load_pickle` for bytes already in memory.
+
+    Any failure while unpickling (truncation, an unknown opcode, ``MemoryError``, ``OverflowError``,
+    ``RecursionError``, ...) is a ``ValueError`` naming ``source``; refusals are :class:`UnsafePickleError`.
+    """
     try:
-        return _RestrictedUnpickler(io.BytesIO(data), source).load()
+        return _RestrictedUnpickler(io.BytesIO(data), source, len(data)).load()
     except UnsafePickleError:
         raise
-    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, AttributeError, IndexError) as e:
-        raise ValueError(f"{source}: not a readable pickle ({type(e).__name__}: {e})") from e
+    except Exception as e:  # whatever a corrupt or hostile file makes the unpickler raise
+        raise ValueError(
+            f"{source}: not a readable pickle ({type(e).__name__}: {str(e)[:200]}); "
+            "expected a complete data pickle of numpy arrays and builtin containers"
+        ) from e
 
 
 @contextlib.contextmanager
