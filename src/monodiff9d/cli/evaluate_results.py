@@ -1,4 +1,4 @@
-"""``monodiff9d evaluate-results RESULTS_DIR --iou {legacy,aabb,obb} --out REPORT_DIR``."""
+"""``monodiff9d evaluate-results RESULTS_DIR --iou {legacy,aabb,obb} --out REPORT_DIR [--lenient]``."""
 
 from __future__ import annotations
 
@@ -28,6 +28,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--iou", choices=IOU_VARIANTS, default="aabb", help=IOU_HELP)
     p.add_argument("--out", metavar="REPORT_DIR", help="write report.md, metrics.json and AP plots here")
     p.add_argument("--pattern", default="results_*.pkl", help="file name pattern (default: %(default)s)")
+    p.add_argument(
+        "--lenient",
+        action="store_true",
+        help="score degenerate predictions (non-finite or non-positive pred_scales, a singular or non-finite "
+        "pred_RTs rotation block, a non-finite score) as misses instead of stopping with an error",
+    )
     p.set_defaults(run=run)
 
 
@@ -36,12 +42,15 @@ def run(args: argparse.Namespace) -> int:
     from monodiff9d.evaluation.report import markdown_table, write_report
     from monodiff9d.evaluation.results import load_results_dir
 
-    results = load_results_dir(args.results_dir, pattern=args.pattern)
+    results = load_results_dir(args.results_dir, pattern=args.pattern, lenient=args.lenient)
+    dropped = sum(int(r.extra.get("dropped_predictions", 0)) for r in results) if args.lenient else 0
     t0 = time.perf_counter()
     res = evaluate(results, iou_variant=args.iou)
     dt = time.perf_counter() - t0
     print(markdown_table(res))
     print(f"\n{len(results)} images evaluated in {dt:.2f} s")
+    if dropped:
+        print(f"{dropped} degenerate predictions scored as misses (--lenient)")
     if args.out:
         paths = write_report(res, args.out)
         print(f"report written to {args.out}: " + ", ".join(p.name for p in paths.values()))

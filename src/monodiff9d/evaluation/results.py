@@ -16,6 +16,25 @@ key                        shape         meaning
 ``pred_scores``            (P,) float    detection confidence, used to rank predictions
 ``pred_bboxes``            (P, 4) int    optional 2D boxes (y1, x1, y2, x2); not used by the metrics
 =========================  ============  =====================================================
+
+Validation (:meth:`ImageResult.from_dict`) treats every field the same way. Besides missing keys and
+wrong shapes it refuses, with a ``ValueError`` naming the file, the key and (for rows) the row:
+
+* class ids and handle flags that are not integer-valued (``1.7`` or NaN is never truncated to ``1``),
+  class ids outside ``1..6``, handle flags other than 0 and 1;
+* sRTs whose last row is not exactly ``[0, 0, 0, 1]``;
+* a **degenerate ground-truth** row: a non-finite ``gt_RTs`` entry, a ``gt_RTs`` rotation block
+  ``scale * R`` with ``|det| <= 1e-12`` (no scale or rotation can be read from it), or a ``gt_scales``
+  entry that is non-finite or ``<= 0``;
+* a **degenerate prediction** row: the same tests on ``pred_RTs`` and ``pred_scales``, or a non-finite
+  ``pred_score``. Such a row has no box or pose the protocol can measure (its IoU or rotation error
+  would be NaN or a division by zero, and the published matching lets NaN errors *pass* thresholds).
+
+With ``lenient=True`` (``evaluate-results --lenient``) degenerate predictions are instead **scored as
+misses**: the rows are dropped, so they match nothing and every ground truth they would have matched
+is unmatched (it still counts in the recall of the IoU APs; as for any missed detection, the pose APs
+of the protocol only cover IoU-matched pairs). The number dropped is kept in
+``extra['dropped_predictions']``. Degenerate ground truth is always an error: it cannot be scored.
 """
 
 from __future__ import annotations
@@ -40,6 +59,43 @@ REQUIRED_KEYS: tuple[str, ...] = (
     "pred_scales",
     "pred_scores",
 )
+
+#: A rotation block ``scale * R`` whose determinant (``scale**3``) is this small in absolute value is degenerate.
+DEGENERATE_DET = 1e-12
+
+
+def _show(values: np.ndarray) -> str:
+    """``[0, 0.5, nan]``: values as short numbers (at most 8)."""
+    v = np.asarray(values, dtype=np.float64).ravel()
+    text = ", ".join(f"{x:g}" for x in v[:8])
+    return f"[{text}{', ...' if v.size > 8 else ''}]"
+
+
+def _degenerate_rows(RTs: np.ndarray, scales: np.ndarray, scores: np.ndarray | None) -> dict[str, tuple]:
+    """Per key (``*_RTs``, ``*_scales``, ``pred_scores``): (row mask, row -> what it shows, what was expected)."""
+    side = "gt" if scores is None else "pred"
+    M = RTs[:, :3, :3]
+    finite = np.all(np.isfinite(RTs.reshape(RTs.shape[0], 16)), axis=1)
+    with np.errstate(all="ignore"):
+        det = np.linalg.det(np.where(np.isfinite(M), M, 0.0)) if M.shape[0] else np.zeros(0)
+    flat = ~finite | ~np.isfinite(det) | (np.abs(det) <= DEGENERATE_DET)
+    out: dict[str, tuple] = {
+        f"{side}_RTs": (
+            ~finite | flat,
+            lambda i: (
+                "holds non-finite values" if not finite[i] else f"has a rotation block with determinant {det[i]:g}"
+            ),
+            "a finite sRT with an invertible rotation block scale * R (|det| > 1e-12)",
+        ),
+        f"{side}_scales": (
+            ~np.all(np.isfinite(scales) & (scales > 0), axis=1),
+            lambda i: f"is {_show(scales[i])}",
+            "finite positive extents",
+        ),
+    }
+    if scores is not None:
+        out["pred_scores"] = (~np.isfinite(scores), lambda i: f"is {scores[i]:g}", "a finite score")
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -67,12 +123,18 @@ class ImageResult:
         return int(self.pred_class_ids.shape[0])
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any], source: str = "<dict>", num_classes: int = 6) -> ImageResult:
+    def from_dict(
+        cls, d: Mapping[str, Any], source: str = "<dict>", num_classes: int = 6, lenient: bool = False
+    ) -> ImageResult:
         """Validate and convert a results dict (lists or arrays) to float64/int64 numpy arrays.
 
+        ``lenient``: drop degenerate predictions (scored as misses; their number in
+        ``extra['dropped_predictions']``) instead of raising (see the module docstring).
+
         Raises:
-            ValueError: naming ``source`` and the key, on a missing key, a wrong shape, a class id
-                outside 1..num_classes, a non-finite pose or an sRT whose last row is not [0, 0, 0, 1].
+            ValueError: naming ``source`` and the key (and row), on a missing key, a wrong shape, a class
+                id that is not an integer in 1..num_classes, an sRT whose last row is not [0, 0, 0, 1],
+                degenerate ground truth, or (unless ``lenient``) a degenerate prediction.
         """
         if not isinstance(d, Mapping):
             raise ValueError(f"{source}: expected a dict in the NOCS results layout, got {type(d).__name__}")
@@ -82,7 +144,7 @@ class ImageResult:
 
         def arr(key: str, dtype: Any, tail: tuple[int, ...]) -> np.ndarray:
             try:
-                a = np.asarray(d[key], dtype=dtype)
+                a = np.asarray(d[key], dtype=np.float64 if dtype is np.int64 else dtype)
             except (TypeError, ValueError) as e:
                 raise ValueError(f"{source}: '{key}' is not numeric ({e})") from e
             if a.size == 0:
@@ -90,6 +152,12 @@ class ImageResult:
             if a.ndim != 1 + len(tail) or tuple(a.shape[1:]) != tail:
                 want = "(N" + "".join(f", {t}" for t in tail) + ")"
                 raise ValueError(f"{source}: '{key}' must have shape {want}, got {a.shape}")
+            if dtype is np.int64:
+                # Checked as floats first: a cast to int would truncate 1.7 to 1 (NaN raises oddly).
+                bad = ~np.isfinite(a) | (a != np.round(a))
+                if bad.any():
+                    raise ValueError(f"{source}: '{key}' holds non-integer values {_show(a[bad])}: expected integers")
+                a = a.astype(np.int64)
             return a
 
         gt_ids = arr("gt_class_ids", np.int64, ())
@@ -117,18 +185,42 @@ class ImageResult:
             bad = ids[(ids < 1) | (ids > num_classes)]
             if bad.size:
                 raise ValueError(f"{source}: '{key}' holds {bad.tolist()}; expected class ids 1..{num_classes}")
+        bad = hv[(hv != 0) & (hv != 1)]
+        if bad.size:
+            raise ValueError(f"{source}: 'gt_handle_visibility' holds {bad.tolist()}; expected 0 (hidden) or 1")
         for key, RT in (("gt_RTs", gt_RTs), ("pred_RTs", pred_RTs)):
-            if not np.all(np.isfinite(RT)):
-                raise ValueError(f"{source}: '{key}' contains non-finite values")
-            if RT.shape[0] and not np.array_equal(RT[:, 3, :], np.broadcast_to([0.0, 0.0, 0.0, 1.0], (RT.shape[0], 4))):
+            finite = np.all(np.isfinite(RT[:, 3, :]), axis=-1)
+            if not np.array_equal(RT[finite, 3, :], np.broadcast_to([0.0, 0.0, 0.0, 1.0], (int(finite.sum()), 4))):
                 raise ValueError(f"{source}: '{key}' last rows must be exactly [0, 0, 0, 1]")
-        if not np.all(np.isfinite(scores)):
-            raise ValueError(f"{source}: 'pred_scores' contains non-finite values")
+
+        # Degenerate rows: (mask over rows, what the row shows, what was expected) per key.
+        gt_bad = _degenerate_rows(gt_RTs, gt_scales, None)
+        for key, (mask, shown, expected) in gt_bad.items():
+            if mask.any():
+                i = int(np.argmax(mask))
+                raise ValueError(f"{source}: '{key}' row {i} {shown(i)}: expected {expected}")
+        pred_bad = _degenerate_rows(pred_RTs, pred_scales, scores)
+        degenerate = np.zeros(P, dtype=bool)
+        for mask, _, _ in pred_bad.values():
+            degenerate |= mask
         bboxes = None
         if d.get("pred_bboxes") is not None:
             bboxes = np.asarray(d["pred_bboxes"]).reshape(-1, 4) if np.size(d["pred_bboxes"]) else np.zeros((0, 4))
         known = {*REQUIRED_KEYS, "pred_bboxes", "image_id"}
         extra = {k: v for k, v in d.items() if k not in known}
+        if degenerate.any() and not lenient:
+            i = int(np.argmax(degenerate))
+            key, (_, shown, expected) = next((k, v) for k, v in pred_bad.items() if v[0][i])
+            raise ValueError(
+                f"{source}: '{key}' row {i} {shown(i)}: expected {expected} (a degenerate prediction; "
+                f"{int(degenerate.sum())} in this file; evaluate-results --lenient scores them as misses)"
+            )
+        if lenient:
+            keep = ~degenerate
+            pred_ids, pred_RTs, pred_scales, scores = pred_ids[keep], pred_RTs[keep], pred_scales[keep], scores[keep]
+            if bboxes is not None and bboxes.shape[0] == P:
+                bboxes = bboxes[keep]
+            extra["dropped_predictions"] = int(degenerate.sum())
         return cls(
             gt_ids,
             gt_RTs,
@@ -153,8 +245,12 @@ class ImageResult:
         return d
 
 
-def load_results_dir(path: str | os.PathLike[str], pattern: str = "results_*.pkl") -> list[ImageResult]:
+def load_results_dir(
+    path: str | os.PathLike[str], pattern: str = "results_*.pkl", lenient: bool = False
+) -> list[ImageResult]:
     """Read every ``results_*.pkl`` of a folder (sorted by name) with the safe unpickler.
+
+    ``lenient``: degenerate predictions are scored as misses (see :meth:`ImageResult.from_dict`).
 
     Raises:
         FileNotFoundError: the folder does not exist or holds no matching file.
@@ -168,7 +264,7 @@ def load_results_dir(path: str | os.PathLike[str], pattern: str = "results_*.pkl
         raise FileNotFoundError(f"{path}: no {pattern} files found")
     out = []
     for f in files:
-        res = ImageResult.from_dict(load_pickle(f), source=str(f))
+        res = ImageResult.from_dict(load_pickle(f), source=str(f), lenient=lenient)
         if res.image_id == str(f):
             res = ImageResult(**{**res.__dict__, "image_id": f.stem.removeprefix("results_")})
         out.append(res)
