@@ -489,14 +489,19 @@ def read_json(path: str | os.PathLike[str], expected: str = "a JSON file") -> An
 
 
 def read_yaml_config(
-    path: str | os.PathLike[str], overrides: Mapping[str, Any] | None = None, what: str = "YAML config"
+    path: str | os.PathLike[str],
+    overrides: Mapping[str, Any] | None = None,
+    what: str = "YAML config",
+    defaults: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """A YAML config file as a dict, with ``overrides`` (dotted keys, ``{'optim.lr_max': 1e-3}``) applied.
 
     The one reader behind every ``--config`` / ``--set`` of the command line (pose, depth and segmenter
     training). ``what`` names the expected file in errors. Raises ``FileNotFoundError`` for a missing
     file and ``ValueError`` for invalid YAML, a non-mapping top level, or an override whose parent is
-    not a section.
+    not a section: a value in the file, or (with ``defaults``, the config's default values as nested
+    dicts) a key the file leaves out whose default is a value. With ``defaults``, a section the file
+    sets to null is filled from the override alone.
     """
     import yaml
 
@@ -510,11 +515,19 @@ def read_yaml_config(
     if not isinstance(d, dict):
         raise ValueError(f"{path}: expected a mapping at the top level, got {type(d).__name__}")
     for key, value in (overrides or {}).items():
-        node = d
+        node: Any = d
+        default: Any = defaults
         *parents, leaf = key.split(".")
-        for p in parents:
-            node = node.setdefault(p, {})
+        for depth, p in enumerate(parents):
+            where = ".".join(parents[: depth + 1])
+            known = isinstance(default, Mapping) and p in default
+            default = default[p] if known else None
+            if known and not isinstance(default, Mapping):
+                raise ValueError(f"{path}: override {key!r}: {where!r} is not a section (it holds a value)")
+            if node.get(p) is None and (p not in node or isinstance(default, Mapping)):
+                node[p] = {}
+            node = node[p]
             if not isinstance(node, dict):
-                raise ValueError(f"{path}: override {key!r}: {p!r} is not a section")
+                raise ValueError(f"{path}: override {key!r}: {where!r} is not a section (it holds {node!r:.40})")
         node[leaf] = value
     return d
