@@ -186,3 +186,17 @@ def test_bad_inputs_raise_clear_errors(weights, frame, tmp_path):
         MonoDiff9DPipeline.from_pretrained(tmp_path / "missing.pt")
     with pytest.raises(ValueError, match="unknown depth"):
         MonoDiff9DPipeline.from_pretrained(weights, depth="no-such-estimator")
+
+
+def test_degenerate_predictions_are_scored_as_misses_not_a_crash(frame):
+    """An untrained paper-preset model can output a singular raw rotation or a zero size: validation and evaluate
+    keep going and count it, the prediction cannot match."""
+    loader = make_test_loader(TestDataset([frame], GroundTruthMasks(), SensorDepth()))
+    (batch,) = list(loader)
+    B = len(batch.objects)
+    R = np.repeat(np.eye(3)[None], B, axis=0)
+    R[0] = 0.0  # singular
+    s = np.full((B, 3), 0.1)
+    s[1] = 0.0  # a collapsed size
+    (res,) = frame_results(batch, ObjectPredictions(R, np.zeros((B, 3)), s))
+    assert res.num_pred == B - 2 and res.extra["dropped_predictions"] == 2

@@ -563,7 +563,9 @@ def frame_results(batch: FrameBatch, pred: ObjectPredictions) -> list[ImageResul
             "pred_bboxes": np.array([fs.detections[j].box for j in det_idx], dtype=np.int64).reshape(-1, 4),
             "image_id": fs.key.replace("/", "_"),
         }
-        out.append(ImageResult.from_dict(d, source=fs.key))
+        # A degenerate prediction (e.g. the singular raw rotation of an untrained paper-preset model) is scored as
+        # a miss and counted in extra['dropped_predictions'], never a crash of validation or evaluate.
+        out.append(ImageResult.from_dict(d, source=fs.key, lenient=True))
     return out
 
 

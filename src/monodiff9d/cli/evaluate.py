@@ -224,6 +224,7 @@ def run(args: argparse.Namespace) -> int:
     _replace_dir(out / "gallery", draw_gallery)
 
     skipped = sum(1 for r in results if r.num_pred == 0)
+    dropped = sum(int(r.extra.get("dropped_predictions", 0)) for r in results)
     n_obj = sum(r.num_pred for r in results)
     settings = {
         "data": str(args.data),
@@ -241,6 +242,7 @@ def run(args: argparse.Namespace) -> int:
         "hypotheses": args.hypotheses or pipe.diffusion.num_hypotheses,
         "predictions": n_obj,
         "frames_without_predictions": skipped,
+        "degenerate_predictions_scored_as_misses": dropped,
         "predict_seconds": round(predict_s, 2),
     }
     main_res = evals[args.iou]
@@ -249,7 +251,10 @@ def run(args: argparse.Namespace) -> int:
         "",
         f"{len(frames)} frames of `{args.data}` ({dataset}/{sub}), masks **{masks_kind}**, depth **{args.depth}**, "
         f"{settings['steps']} DDIM step(s), {settings['hypotheses']} hypothesis(es), seed {args.seed}; "
-        f"{n_obj} predictions in {predict_s:.1f} s.",
+        f"{n_obj} predictions in {predict_s:.1f} s"
+        + (
+            f"; {dropped} degenerate predictions (singular rotation or zero size) scored as misses." if dropped else "."
+        ),
         "",
         "## mAP (× 100), laid out like the paper's Table 1",
         "",
