@@ -32,11 +32,11 @@ def check_outputs(out, n_frames):
     assert gallery and all(Image.open(g).size == (640, 480) for g in gallery)
     for g in gallery:
         assert f"gallery/{g.name}" in report
-    # every AP of the table is a percentage in [0, 100] (or '–' for a class without ground truth)
+    # the Table-1 layout: its eight columns, every mAP a percentage in [0, 100]
+    assert "| 3D IoU | 3D25 | 3D50 | 3D75 | 5°2cm | 5°5cm | 10°2cm | 10°5cm | 10°10cm |" in report
     row = next(line for line in report.splitlines() if line.startswith("| aabb |"))
-    for cell in row.strip("|").split("|")[1:]:
-        cell = cell.strip()
-        assert cell == "–" or 0.0 <= float(cell) <= 100.0
+    cells = [c.strip() for c in row.strip("|").split("|")[1:]]
+    assert len(cells) == 8 and all(0.0 <= float(c) <= 100.0 for c in cells), row
     return results, settings
 
 

@@ -9,8 +9,8 @@
 
 Each step is a subprocess of ``monodiff9d`` itself (the renderer must not share a process with torchvision). A
 rerun reuses what an earlier run made when its inputs are unchanged: the generator skips complete frames, and the
-training and evaluation steps are skipped when the content hash of their inputs (config, data description, model
-file, options) matches the one stored next to their outputs.
+training and evaluation steps are skipped when the content hash of their inputs (the package's source files, config,
+data description, model file, options) matches the one stored next to their outputs.
 """
 
 from __future__ import annotations
@@ -83,6 +83,12 @@ def _step(name: str, cmd: list[str], log: Path) -> float:
     return dt
 
 
+def _code_digest() -> str:
+    """A hash of the package's source files: a code change is a changed input too."""
+    pkg = Path(__file__).resolve().parents[1]
+    return _digest(*sorted(pkg.rglob("*.py")))
+
+
 def _cached(stamp: Path, digest: str, outputs: list[Path]) -> bool:
     return stamp.is_file() and stamp.read_text().strip() == digest and all(p.exists() for p in outputs)
 
@@ -122,7 +128,8 @@ def run(args: argparse.Namespace) -> int:
     sets.append("val_every=null")
     if args.steps:
         sets.append(f"max_steps={args.steps}")
-    digest = _digest(config.read_text(), sets, json.loads(dataset_json.read_text()).get("splits"))
+    code = _code_digest()
+    digest = _digest(code, config.read_text(), sets, json.loads(dataset_json.read_text()).get("splits"))
     model = pose / "model.pt"
     if _cached(pose / "inputs.sha256", digest, [model]):
         print(f"[demo] train: inputs unchanged, reusing {model}")
@@ -144,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
         target = out / f"eval_{name}"
         cmd = ["evaluate", "--data", str(data), "--split", "synthetic_val", "--checkpoint", str(model), *extra]
         cmd += ["--gallery", "6", "--out", str(target), "--no-progress"]
-        digest = _digest(model, depth_w, seg_w, cmd, json.loads(dataset_json.read_text()).get("splits"))
+        digest = _digest(code, model, depth_w, seg_w, cmd, json.loads(dataset_json.read_text()).get("splits"))
         if _cached(target / "inputs.sha256", digest, [target / "report.md"]):
             print(f"[demo] evaluate {name}: inputs unchanged, reusing {target}")
             times[f"evaluate {name}"] = 0.0

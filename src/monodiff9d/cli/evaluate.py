@@ -25,8 +25,8 @@ NOCS_SPLITS = {
     "synthetic_val": ("synthetic", "val"),
     "synthetic_train": ("synthetic", "train"),
 }
-#: The columns of the paper's Table 1 (mAP over the six classes).
-TABLE1 = ("IoU25", "IoU50", "IoU75", "5°2cm", "5°5cm", "10°2cm", "10°5cm", "10°10cm")
+#: The columns of the paper's Table 1 (mAP over the six classes): keys of evaluation.metrics.HEADLINE.
+TABLE1 = ("IoU25", "IoU50", "IoU75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm", "10deg10cm")
 
 
 def _split(text: str) -> str:
@@ -105,10 +105,15 @@ def split_frames(root: str, split: str):
 
 def table1(results: dict) -> str:
     """A markdown table laid out like the paper's Table 1: one row per IoU variant, mAP x 100."""
-    lines = ["| 3D IoU | " + " | ".join(TABLE1) + " |", "|:---|" + "---:|" * len(TABLE1)]
+    from monodiff9d.evaluation.metrics import HEADLINE_LABELS
+
+    lines = ["| 3D IoU | " + " | ".join(HEADLINE_LABELS[k] for k in TABLE1) + " |", "|:---|" + "---:|" * len(TABLE1)]
     for variant, res in results.items():
         mean = res.headline()["mean"]
-        cells = [f"{100 * mean[k]:.1f}" if k in mean and mean[k] == mean[k] else "–" for k in TABLE1]
+        missing = [k for k in TABLE1 if k not in mean]
+        if missing:
+            raise KeyError(f"evaluation result has no {missing}; expected the paper's metrics")
+        cells = [f"{100 * mean[k]:.1f}" if mean[k] == mean[k] else "–" for k in TABLE1]
         lines.append(f"| {variant} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
