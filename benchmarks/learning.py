@@ -84,10 +84,12 @@ CONFIGS: dict[str, tuple[dict, dict, str]] = {
         {"preset": "x0"},
         "x0 preset, a train split of 200 scenes x 1 frame (as many frames, more object instances)",
     ),
+    # 150 steps only: on this CPU a Lite0 step takes about 10x the tiny_cnn one (600 steps would take over an
+    # hour); with the same LR schedule, its curve is the first 150 steps of the others'.
     "x0-lite0": (
-        {"rgb_backbone": "efficientnet_lite0", "_init": "imagenet"},
+        {"rgb_backbone": "efficientnet_lite0", "_init": "imagenet", "_steps": 150},
         {"preset": "x0"},
-        "x0 preset, RGB backbone EfficientNet-Lite0 from ImageNet (instead of tiny_cnn from scratch)",
+        "x0 preset, RGB backbone EfficientNet-Lite0 from ImageNet (instead of tiny_cnn from scratch), 150 steps",
     ),
     "unit": (
         {},
