@@ -84,7 +84,7 @@ CONFIGS: dict[str, tuple[dict, dict, str]] = {
         {"preset": "x0"},
         "x0 preset, a train split of 200 scenes x 1 frame (as many frames, more object instances)",
     ),
-    # 150 steps only: on this CPU a Lite0 step takes about 10x the tiny_cnn one (600 steps would take over an
+    # 150 steps only: on this CPU a Lite0 step takes 2.3-3 s, 6-8x the tiny_cnn one (600 steps would take over an
     # hour); with the same LR schedule, its curve is the first 150 steps of the others'.
     "x0-lite0": (
         {"rgb_backbone": "efficientnet_lite0", "_init": "imagenet", "_steps": 150},
@@ -337,6 +337,7 @@ def write_docs(results: list[dict], args, sizes: dict) -> str:
             + "\n".join(class_rows)
             + "\n"
         )
+    backbone = backbone_comparison({r["name"]: r for r in results})
     body = f"""## Learning curves (`benchmarks/learning.py`)
 
 Machine: {machine()}, {torch.get_num_threads()} torch threads.
@@ -362,11 +363,43 @@ Val APs (%) at the last step, median errors of each object's own prediction, and
 not a speed measurement (that is `benchmarks/train_speed.py`, below). A configuration's own
 `_steps` / `_data` (see `CONFIGS` in the script) override the step count and train split above.
 
-![learning curves](learning_curves.png)
+{backbone}![learning curves](learning_curves.png)
 
 Every point of every curve is in `docs/learning.json`.
 """
     return body
+
+
+def backbone_comparison(by_name: dict[str, dict]) -> str:
+    """The ImageNet Lite0 start against tiny_cnn from scratch: at the same step, and at about the same CPU time."""
+    lite, tiny = by_name.get("x0-lite0"), by_name.get("x0-preset")
+    if lite is None or tiny is None:
+        return ""
+    step = lite["curve"][-1]["step"]
+    same = next((row for row in tiny["curve"] if row["step"] == step), None)
+    if same is None:
+        return ""
+    a, b, c = lite["curve"][-1]["val"], same["val"], tiny["curve"][-1]["val"]
+
+    def cell(v):
+        return f"{100 * v['IoU50']:.1f} / {100 * v['10deg10cm']:.1f} / {v['median_deg']:.1f}°"
+
+    return f"""**RGB backbone** (val 3D50 / 10°10cm / median rotation error; same LR schedule, so step {step} of both
+runs saw the same learning rates):
+
+| backbone | at step {step} | at its last step |
+|---|---|---|
+| EfficientNet-Lite0, ImageNet start (x0-lite0) | {cell(a)} | (step {step}) |
+| tiny_cnn, random start (x0-preset, the shipped compact) | {cell(b)} | {cell(c)} (step {tiny["curve"][-1]["step"]}) |
+
+Step for step the pretrained Lite0 learns much faster, but on this CPU its step costs 6-8x a tiny_cnn step (2.3-3 s
+against 0.38 s at batch 32, measured alone), so in about the same CPU time ({step} Lite0 steps took 7 minutes with
+their evaluations, {tiny["curve"][-1]["step"]} tiny_cnn steps take 4-6.5 minutes) the tiny_cnn run is far
+ahead. The compact preset keeps tiny_cnn for the CPU budget of the embedded default; with a GPU or a longer budget
+the ImageNet Lite0 start is the better choice (`model.rgb_backbone: efficientnet_lite0`,
+`rgb_backbone_init: imagenet`). Not measured: Lite0 for the full {tiny["curve"][-1]["step"]} steps (over an hour here).
+
+"""
 
 
 def main() -> int:

@@ -4,6 +4,8 @@
 # CPU (4-7 minutes; cpu_amp: true, bfloat16, 0.33 s); held-out val there: 3D50 95 %, 10°10cm 41 %, median
 # 4.9° / 0.7 cm (the regression twin: 62 %, 30 %, 7.3°; the paper's epsilon objective: 0 %, 0-4 %, 43-53°).
 # 3000 steps did not do better on val (39 %): the model memorises its training instances.
+# RGB backbone tiny_cnn (the preset's): the ImageNet EfficientNet-Lite0 start learns faster per step (3D50 60 % at
+# step 150 against 16 %) but its step costs 6-8x as much here, so within this CPU budget tiny_cnn is far ahead.
 #   monodiff9d synth --out data/synth --scenes 40 --frames 5 --split train --seed 100 --workers 2
 #   monodiff9d synth --out data/synth --scenes 8 --frames 5 --split val --seed 101 --workers 2
 #   monodiff9d train --config configs/compact.yaml
