@@ -248,3 +248,17 @@ def test_evaluate_results_cli_rejects_or_scores_degenerate_predictions(tmp_path,
     assert len(err.splitlines()) == 1 and "results_bad.pkl: 'pred_scales' row 1 is [nan, 0.7, 0.5]" in err
     assert main(["evaluate-results", str(tmp_path), "--lenient"]) == 0
     assert "1 degenerate predictions scored as misses (--lenient)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("pattern", ["/etc/*.pkl", "../*.pkl", "sub/results_*.pkl", ""])
+def test_a_pattern_with_folders_is_refused(tmp_path, pattern):
+    with pytest.raises(ValueError, match="file-name pattern"):
+        load_results_dir(tmp_path, pattern=pattern)
+
+
+def test_evaluate_results_with_an_absolute_pattern_is_one_line(tmp_path, capsys):
+    from monodiff9d.cli.main import main
+
+    assert main(["evaluate-results", str(tmp_path), "--pattern", "/etc/*.pkl"]) == 2
+    err = capsys.readouterr().err
+    assert "file-name pattern" in err and err.count("\n") == 1

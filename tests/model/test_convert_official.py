@@ -95,3 +95,19 @@ def test_read_checkpoint_rejects_other_files(tmp_path):
         read_checkpoint(p)
     with pytest.raises(FileNotFoundError):
         read_checkpoint(tmp_path / "none.pt")
+
+
+def test_a_failed_write_names_the_file_and_leaves_nothing(tmp_path, monkeypatch):
+    """torch's zip writer reports a full disk as a RuntimeError; the save names the file, removes its temporary."""
+    import torch
+
+    from monodiff9d.model.checkpoint import atomic_torch_save
+
+    def full_disk(obj, f):
+        f.write(b"partial")
+        raise RuntimeError("[enforce fail at inline_container.cc:664] . PytorchStreamWriter failed writing file")
+
+    monkeypatch.setattr(torch, "save", full_disk)
+    with pytest.raises(OSError, match=r"out\.pt: could not write the file .*disk full"):
+        atomic_torch_save({"a": 1}, tmp_path / "out.pt")
+    assert list(tmp_path.iterdir()) == []

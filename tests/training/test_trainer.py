@@ -62,6 +62,16 @@ def test_resume_refuses_another_model(tiny_synth, tmp_path):
     other = tiny_config(tiny_synth, tmp_path / "a", model=ModelConfig.preset("compact", **{**TINY, "depth": 3}))
     with pytest.raises(ValueError, match="model config differs"):
         Trainer(other, resume=tmp_path / "a/checkpoints/last.pt")
+    # same config, but weights of another shape (an edited or foreign file): one error naming the file
+    from monodiff9d.training.checkpoint import load_training_checkpoint
+
+    ck = load_training_checkpoint(tmp_path / "a/checkpoints/last.pt")
+    first = next(iter(ck["model"]))
+    ck["model"][first] = torch.zeros(1)
+    bad = tmp_path / "bad.pt"
+    torch.save(ck, bad)
+    with pytest.raises(ValueError, match=r"bad\.pt: its weights or optimiser state do not fit"):
+        Trainer(tiny_config(tiny_synth, tmp_path / "a"), resume=bad)
 
 
 def test_checkpoint_loads_as_weights_and_validation_logs(tiny_synth, tmp_path):

@@ -254,9 +254,12 @@ def load_results_dir(
 
     Raises:
         FileNotFoundError: the folder does not exist or holds no matching file.
-        ValueError / UnsafePickleError: a file is unreadable or not in the results layout (named).
+        ValueError / UnsafePickleError: a file is unreadable or not in the results layout (named); a ``pattern``
+            that names folders.
     """
     path = Path(path)
+    if not pattern or os.path.isabs(pattern) or "/" in pattern or "\\" in pattern or ".." in pattern:
+        raise ValueError(f"pattern {pattern!r}: expected a file-name pattern inside the folder, e.g. 'results_*.pkl'")
     if not path.is_dir():
         raise FileNotFoundError(f"{path}: not a folder (expected a folder of {pattern} files)")
     files = sorted(path.glob(pattern))

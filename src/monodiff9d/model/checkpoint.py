@@ -28,10 +28,15 @@ TRAIN_FORMAT = "monodiff9d-train-v1"
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike[str]) -> Path:
     """``torch.save`` through :func:`monodiff9d.data.io.atomic_open` (a temporary file beside ``path``,
-    then ``os.replace`` over it); returns ``path``."""
+    then ``os.replace`` over it); returns ``path``. A failed write raises ``OSError`` naming ``path``."""
     path = Path(path)
-    with atomic_open(path) as f:
-        torch.save(obj, f)
+    try:
+        with atomic_open(path) as f:
+            torch.save(obj, f)
+    except RuntimeError as e:
+        # torch's zip writer reports a failed write (a full disk, a lost mount) as a RuntimeError that hides the
+        # OS error; the temporary file is already removed by atomic_open.
+        raise OSError(f"{path}: could not write the file ({e}); is the disk full?") from e
     return path
 
 

@@ -246,8 +246,11 @@ class Trainer:
         saved = ck["config"]
         if saved.get("model") != self.cfg.model.to_dict():
             raise ValueError(f"{path}: the checkpoint's model config differs from this run's")
-        self.net.load_state_dict(ck["model"])
-        self.optimizer.load_state_dict(ck["optimizer"])
+        try:
+            self.net.load_state_dict(ck["model"])
+            self.optimizer.load_state_dict(ck["optimizer"])
+        except (RuntimeError, ValueError, KeyError) as e:
+            raise ValueError(f"{path}: its weights or optimiser state do not fit this run's network ({e})") from e
         self.lr_scheduler.load_state_dict(ck["scheduler"])
         self.step = int(ck["step"])
         gens = ck.get("generators", {})
