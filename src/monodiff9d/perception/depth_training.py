@@ -42,6 +42,7 @@ import numpy as np
 import torch
 
 import monodiff9d
+from monodiff9d.config_check import check_types
 from monodiff9d.data.augment import AugmentConfig, color_jitter
 from monodiff9d.data.frames import BACKGROUND_ID, DATA_ENV, FrameRef
 from monodiff9d.data.io import read_yaml_config
@@ -134,6 +135,7 @@ class DepthTrainConfig:
     threads: int | None = None
 
     def __post_init__(self) -> None:
+        check_types(self, "")  # every field against its annotation, the key named (seed: x, lr: '1e-3', ...)
         for name in ("batch_size", "max_steps", "log_every", "ckpt_every"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):

@@ -35,6 +35,7 @@ import numpy as np
 import torch
 
 import monodiff9d
+from monodiff9d.config_check import check_types
 from monodiff9d.data.frames import DATA_ENV, FrameRef
 from monodiff9d.data.io import read_yaml_config
 from monodiff9d.data.nocs import NocsFrameRef, nocs_frames, split_model_extents
@@ -126,8 +127,9 @@ class SegmenterTrainConfig:
     def __post_init__(self) -> None:
         for name in ("train_min_sizes", "lr_milestones"):
             v = getattr(self, name)
-            if v is not None:
-                object.__setattr__(self, name, tuple(int(x) for x in v))
+            if isinstance(v, list):
+                object.__setattr__(self, name, tuple(v))
+        check_types(self, "")  # every field against its annotation, the key named (2.5 is not an integer)
         for name in ("batch_size", "max_steps", "log_every", "ckpt_every", "min_mask_pixels"):
             v = getattr(self, name)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
