@@ -128,8 +128,15 @@ def test_ddp_two_cpu_processes(tiny_synth, tmp_path):
         mine = {{"keys": keys, "sum": float(vec.double().sum()), "losses": [s.loss for s in logs]}}
         dist.all_gather_object(out, mine)
         if dist.get_rank() == 0:
-            json.dump(out, open({str(tmp_path / "ddp_out.json")!r}, "w"))
+            with open({str(tmp_path / "ddp_out.json")!r}, "w") as f:
+                json.dump(out, f)
         dist.destroy_process_group()
+        # Under load, a rank now and then aborts in the C++ teardown at interpreter exit ("terminate called
+        # without an active exception", SIGABRT) after everything above has completed; not understood yet (an
+        # open issue note). Leave without that teardown so this test checks the training, not torch's exit.
+        import os, sys
+        sys.stdout.flush(); sys.stderr.flush()
+        os._exit(0)
     """)
     )
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
