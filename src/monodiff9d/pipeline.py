@@ -10,11 +10,13 @@ or the regression head for a ``diffusion=False`` model. Training validation, ``m
 Example::
 
     from monodiff9d.pipeline import MonoDiff9DPipeline
-    pipe = MonoDiff9DPipeline.from_pretrained("runs/compact/model.pt", depth="synthetic-trained",
-                                              segmenter="synthetic-trained")
+    pipe = MonoDiff9DPipeline.from_pretrained(
+        "runs/compact/model.pt",
+        depth="synthetic-trained", depth_options={"checkpoint": "weights/depth_net.pt"},
+        segmenter="synthetic-trained", segmenter_options={"checkpoint": "weights/segmenter.pt"},
+    )
     out = pipe("frame_color.png", (591.0125, 590.16775, 322.525, 244.11084))
-    for obj in out.objects:
-        print(obj.name, obj.score, obj.translation, obj.size)  # metres, camera frame
+    poses = [(obj.name, obj.score, obj.translation, obj.size) for obj in out.objects]  # metres, camera frame
 
 Poses follow the NOCS convention: ``p_cam = R @ (size * p_box) + t`` for the unit box, and
 ``srt[:3, :3] = ||size|| * R``, ``srt[:3, 3] = t`` as in the NOCS results files.
