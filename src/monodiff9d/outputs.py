@@ -33,7 +33,7 @@ MARKER = ".monodiff9d-output"
 
 
 def _listing(path: Path, limit: int = 3) -> str:
-    names = sorted(p.name for p in path.iterdir())
+    names = sorted(p.name for p in path.iterdir() if p.name != MARKER)
     shown = ", ".join(names[:limit]) + (f" and {len(names) - limit} more" if len(names) > limit else "")
     return shown
 

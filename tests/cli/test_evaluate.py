@@ -49,9 +49,17 @@ def test_evaluate_generated_split(synth_val, tiny_weights, tmp_path, capsys):
     assert settings["masks"] == "gt" and settings["depth"] == "sensor" and settings["predictions"] > 0
     assert sum(r.num_gt for r in results) == sum(r.num_pred for r in results)  # gt masks: one prediction each
     assert "frames, " in capsys.readouterr().out
-    # a second run into the same folder with fewer frames leaves exactly its own results and gallery
-    assert main([*args, "--frames", "2", "--gallery", "1", "--out", str(out), "--no-progress"]) == 0
+    # a second run into the same folder is refused before predicting, naming the folder, the old output kept
+    again = [*args, "--frames", "2", "--gallery", "1", "--out", str(out), "--no-progress"]
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+    assert main(again) == 2
+    assert f"--out {out}: exists and is not empty" in capsys.readouterr().err
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == before
+    # with --force it holds exactly the new run's results and gallery, nothing of the old one
+    assert main([*again, "--force"]) == 0
     assert len(list((out / "results").iterdir())) == 2 and len(list((out / "gallery").iterdir())) == 1
+    assert json.loads((out / "settings.json").read_text())["frames"] == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["eval"]  # no staging folder left beside it
 
 
 def test_evaluate_real_frame_uses_the_published_masks(real275_dir, tiny_weights, tmp_path, capsys):

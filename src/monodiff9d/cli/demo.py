@@ -45,7 +45,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "monodiff9d demo --out demo_output --steps 150 --train-scenes 10   # a quicker, weaker run",
         ),
     )
-    p.add_argument("--out", default="demo_output", help="output folder (default: %(default)s)")
+    p.add_argument(
+        "--out",
+        default="demo_output",
+        help="output folder; a rerun reuses the steps whose inputs are unchanged (default: %(default)s)",
+    )
+    p.add_argument("--force", action="store_true", help="start over: delete an earlier demo output in --out first")
     p.add_argument("--config", default=str(REPO / "configs" / "compact.yaml"), help="pose training config")
     p.add_argument("--steps", type=int, default=None, help="training steps (default: the config's max_steps)")
     p.add_argument("--train-scenes", type=int, default=TRAIN["scenes"], help="train split scenes (x 5 frames)")
@@ -96,6 +101,7 @@ def _cached(stamp: Path, digest: str, outputs: list[Path]) -> bool:
 def run(args: argparse.Namespace) -> int:
     from monodiff9d.cli.weights import default_weight
     from monodiff9d.data.io import atomic_write_text
+    from monodiff9d.outputs import check_output_dir, claim_output_dir, mark_output_dir
 
     for flag, v in (("--steps", args.steps), ("--train-scenes", args.train_scenes), ("--val-scenes", args.val_scenes)):
         if v is not None and v < 1:
@@ -109,7 +115,14 @@ def run(args: argparse.Namespace) -> int:
     depth_w, seg_w = default_weight("depth"), default_weight("segmenter")  # fail early, naming make weights
     out = Path(args.out)
     data, logs = out / "data", out / "logs"
-    out.mkdir(parents=True, exist_ok=True)
+    # The demo folder resumes by design (steps whose inputs are unchanged are reused); --force starts over.
+    # Either way it must be a folder monodiff9d wrote, or new or empty.
+    if args.force:
+        claim_output_dir(out, force=True, command="demo")
+    else:
+        check_output_dir(out, force=True)
+        out.mkdir(parents=True, exist_ok=True)
+        mark_output_dir(out, "demo")
     t_start = time.perf_counter()
     times: dict[str, float] = {}
 
@@ -150,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
     for name, extra in runs.items():
         target = out / f"eval_{name}"
         cmd = ["evaluate", "--data", str(data), "--split", "synthetic_val", "--checkpoint", str(model), *extra]
-        cmd += ["--gallery", "6", "--out", str(target), "--no-progress"]
+        cmd += ["--gallery", "6", "--out", str(target), "--force", "--no-progress"]
         digest = _digest(code, model, depth_w, seg_w, cmd, json.loads(dataset_json.read_text()).get("splits"))
         if _cached(target / "inputs.sha256", digest, [target / "report.md"]):
             print(f"[demo] evaluate {name}: inputs unchanged, reusing {target}")
@@ -161,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
 
     # 4. the real photo, RGB only
     real = out / "real"
-    cmd = ["predict", str(image), "--camera", "real275", "--checkpoint", str(model), "--out", str(real)]
+    cmd = ["predict", str(image), "--camera", "real275", "--checkpoint", str(model), "--out", str(real), "--force"]
     cmd += ["--depth-option", f"checkpoint={depth_w}", "--segmenter-option", f"checkpoint={seg_w}", "--side-view"]
     times["predict"] = _step("predict (real photo)", cmd, logs / "predict.log")
 

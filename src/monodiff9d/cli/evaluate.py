@@ -81,7 +81,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gallery", type=int, default=8, metavar="N", help="frames drawn into the gallery (default 8)")
     p.add_argument("--workers", type=int, default=0, help="DataLoader worker processes (default 0)")
     p.add_argument("--device", default=None, help="cpu, cuda, ... (default: CUDA when available)")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (new or empty, or --force)")
+    p.add_argument("--force", action="store_true", help="replace an earlier evaluate output in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
@@ -133,22 +134,6 @@ def drawn_from_result(res):
     return out
 
 
-def _replace_dir(target: Path, fill) -> None:
-    """Fill a fresh folder beside ``target``, then put it in ``target``'s place (the old one removed)."""
-    import shutil
-
-    partial = target.with_name(f".{target.name}.partial")
-    shutil.rmtree(partial, ignore_errors=True)
-    partial.mkdir(parents=True)
-    fill(partial)
-    old = target.with_name(f".{target.name}.old")
-    shutil.rmtree(old, ignore_errors=True)
-    if target.exists():
-        target.rename(old)
-    partial.rename(target)
-    shutil.rmtree(old, ignore_errors=True)
-
-
 def run(args: argparse.Namespace) -> int:
     import torch
 
@@ -158,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
     from monodiff9d.evaluation.metrics import evaluate
     from monodiff9d.evaluation.report import markdown_table, write_report
     from monodiff9d.evaluation.results import save_results_dir
+    from monodiff9d.outputs import check_output_dir, staged_output_dir
     from monodiff9d.pipeline import MonoDiff9DPipeline
     from monodiff9d.training.config import DataConfig
     from monodiff9d.training.trainer import depth_source, spread_subset, validation_mask_source
@@ -167,6 +153,7 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError(f"{flag}: expected a positive integer, got {v}")
     if args.gallery < 0 or args.workers < 0:
         raise ValueError("--gallery and --workers: expected non-negative integers")
+    check_output_dir(args.out, force=args.force)  # refuse before the predictions, not after
     frames, extents, dataset, sub = split_frames(args.data, args.split)
     if not frames:
         raise ValueError(f"--split {args.split}: no frames under {args.data}")
@@ -208,25 +195,10 @@ def run(args: argparse.Namespace) -> int:
         if bar is not None:
             bar.close()
     predict_s = time.perf_counter() - t0
-    out = Path(args.out)
-    # results/ and gallery/ hold exactly this run's files: written beside, then swapped in for the old ones.
-    _replace_dir(out / "results", lambda d: save_results_dir(d, results))
     variants = [args.iou] + (["legacy"] if args.iou != "legacy" else [])
     evals = {v: evaluate(results, iou_variant=v) for v in variants}
-    for v, res in evals.items():
-        write_report(res, out if v == args.iou else out / f"iou_{v}")
-
-    gallery: list[str] = []
-
-    def draw_gallery(folder: Path) -> None:
-        folder.mkdir(parents=True, exist_ok=True)
-        for i in spread_subset(len(frames), min(args.gallery, len(frames)), args.seed):
-            ref, res = frames[i], results[i]
-            name = f"{res.image_id or i}.png"
-            save_png(folder / name, draw_poses(ref.read_color(), drawn_from_result(res), ref.read_intrinsics()))
-            gallery.append(name)
-
-    _replace_dir(out / "gallery", draw_gallery)
+    gallery = [int(i) for i in spread_subset(len(frames), min(args.gallery, len(frames)), args.seed)]
+    gallery_names = [f"{results[i].image_id or i}.png" for i in gallery]
 
     skipped = sum(1 for r in results if r.num_pred == 0)
     dropped = sum(int(r.extra.get("dropped_predictions", 0)) for r in results)
@@ -276,15 +248,25 @@ def run(args: argparse.Namespace) -> int:
         "",
         "## Gallery (predicted boxes)",
         "",
-        *[f"![{g}](gallery/{g})" for g in gallery],
+        *[f"![{g}](gallery/{g})" for g in gallery_names],
         "",
         f"Results pickles: `results/` ({len(results)} files); all APs: `metrics.json`"
         + ("; the legacy IoU report: `iou_legacy/`." if "legacy" in evals and args.iou != "legacy" else "."),
         "",
     ]
-    atomic_write_text(out / "settings.json", json.dumps(settings, indent=1))
-    atomic_write_text(out / "report.md", "\n".join(lines))
+    # The folder holds exactly this run's files: filled beside --out, then put in its place.
+    with staged_output_dir(args.out, force=args.force, command="evaluate") as out:
+        save_results_dir(out / "results", results)
+        for v, res in evals.items():
+            write_report(res, out if v == args.iou else out / f"iou_{v}")
+        (out / "gallery").mkdir()
+        for i, name in zip(gallery, gallery_names, strict=True):
+            ref = frames[i]
+            image = draw_poses(ref.read_color(), drawn_from_result(results[i]), ref.read_intrinsics())
+            save_png(out / "gallery" / name, image)
+        atomic_write_text(out / "settings.json", json.dumps(settings, indent=1))
+        atomic_write_text(out / "report.md", "\n".join(lines))
     print(table1(evals))
     print(markdown_table(main_res))
-    print(f"{len(frames)} frames, {n_obj} predictions in {predict_s:.1f} s; report: {out / 'report.md'}")
+    print(f"{len(frames)} frames, {n_obj} predictions in {predict_s:.1f} s; report: {Path(args.out) / 'report.md'}")
     return 0

@@ -1,4 +1,4 @@
-"""``monodiff9d evaluate-results RESULTS_DIR --iou {legacy,aabb,obb} --out REPORT_DIR [--lenient]``."""
+"""``monodiff9d evaluate-results RESULTS_DIR --iou {legacy,aabb,obb} [--out REPORT_DIR [--force]] [--lenient]``."""
 
 from __future__ import annotations
 
@@ -26,7 +26,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("results_dir", metavar="RESULTS_DIR", help="folder of results_*.pkl files")
     p.add_argument("--iou", choices=IOU_VARIANTS, default="aabb", help=IOU_HELP)
-    p.add_argument("--out", metavar="REPORT_DIR", help="write report.md, metrics.json and AP plots here")
+    p.add_argument(
+        "--out", metavar="REPORT_DIR", help="write report.md, metrics.json and AP plots here (a new or empty folder)"
+    )
+    p.add_argument("--force", action="store_true", help="replace an earlier report in REPORT_DIR")
     p.add_argument("--pattern", default="results_*.pkl", help="file name pattern (default: %(default)s)")
     p.add_argument(
         "--lenient",
@@ -41,7 +44,12 @@ def run(args: argparse.Namespace) -> int:
     from monodiff9d.evaluation.metrics import evaluate
     from monodiff9d.evaluation.report import markdown_table, write_report
     from monodiff9d.evaluation.results import load_results_dir
+    from monodiff9d.outputs import check_output_dir, staged_output_dir
 
+    if args.force and not args.out:
+        raise ValueError("--force: only with --out")
+    if args.out:
+        check_output_dir(args.out, force=args.force)  # before the work, not after
     results = load_results_dir(args.results_dir, pattern=args.pattern, lenient=args.lenient)
     dropped = sum(int(r.extra.get("dropped_predictions", 0)) for r in results) if args.lenient else 0
     t0 = time.perf_counter()
@@ -52,6 +60,7 @@ def run(args: argparse.Namespace) -> int:
     if dropped:
         print(f"{dropped} degenerate predictions scored as misses (--lenient)")
     if args.out:
-        paths = write_report(res, args.out)
+        with staged_output_dir(args.out, force=args.force, command="evaluate-results") as out:
+            paths = write_report(res, out)
         print(f"report written to {args.out}: " + ", ".join(p.name for p in paths.values()))
     return 0

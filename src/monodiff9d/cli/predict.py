@@ -9,6 +9,7 @@ from the side (``<name>_side.png``). All work is :class:`monodiff9d.pipeline.Mon
 from __future__ import annotations
 
 import argparse
+import contextlib
 import glob
 import json
 import os
@@ -93,7 +94,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 ... (default: CUDA when available)")
     p.add_argument("--ply", action="store_true", help="also write the depth point cloud with the boxes (.ply)")
     p.add_argument("--side-view", action="store_true", help="also draw the point cloud and boxes from the side")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (new or empty, or --force)")
+    p.add_argument("--force", action="store_true", help="replace an earlier predict output in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
 
@@ -300,6 +302,7 @@ def run(args: argparse.Namespace) -> int:
     from monodiff9d.data.io import read_color
     from monodiff9d.drawing import draw_poses, save_png, side_view, write_ply
     from monodiff9d.geometry.camera import backproject
+    from monodiff9d.outputs import check_output_dir, staged_output_dir
     from monodiff9d.pipeline import MonoDiff9DPipeline, save_pose_json
 
     for flag, v in (("--steps", args.steps), ("--hypotheses", args.hypotheses)):
@@ -308,11 +311,11 @@ def run(args: argparse.Namespace) -> int:
     if args.categories and not args.masks:
         raise ValueError("--categories: only with --masks (an instance-id PNG)")
     images = find_images(args.inputs)
+    check_output_dir(args.out, force=args.force)  # before loading anything
     depth, seg, depth_desc, seg_desc = build_backends(args, single=len(images) == 1)
     pipe = MonoDiff9DPipeline.from_pretrained(args.checkpoint, device=args.device, point_seed=args.seed)
     pipe.min_score = args.min_score
     out_dir = Path(args.out)
-    out_dir.mkdir(parents=True, exist_ok=True)
     names = output_names(images)
     gen = torch.Generator(device=pipe.device)
 
@@ -322,7 +325,9 @@ def run(args: argparse.Namespace) -> int:
 
         bar = tqdm(total=len(images), unit="image")
     total = 0
-    try:
+    # The folder holds exactly this run's files: filled beside --out, put in its place at the end (an
+    # error or Ctrl-C leaves the earlier output as it was).
+    with staged_output_dir(out_dir, force=args.force, command="predict") as stage, _closing(bar):
         for path, name in zip(images, names, strict=True):
             rgb = read_color(path)
             cam = camera_for(args, rgb.shape[:2], str(path))
@@ -353,8 +358,8 @@ def run(args: argparse.Namespace) -> int:
                 "segmenter": seg_desc,
                 "seed": args.seed,
             }
-            save_pose_json(out_dir / f"{name}.json", out, extra)
-            save_png(out_dir / f"{name}_poses.png", draw_poses(rgb, drawn(out), cam))
+            save_pose_json(stage / f"{name}.json", out, extra)
+            save_png(stage / f"{name}_poses.png", draw_poses(rgb, drawn(out), cam))
             if args.ply or args.side_view:
                 pts = backproject(d, cam)
                 keep = np.isfinite(pts).all(axis=1) & (pts[:, 2] > 0)
@@ -362,9 +367,9 @@ def run(args: argparse.Namespace) -> int:
                 if args.ply:
                     valid = (np.isfinite(d) & (d > 0)).reshape(-1)
                     colors = rgb.reshape(-1, 3)[valid][keep]
-                    write_ply(out_dir / f"{name}.ply", pts, colors, drawn(out))
+                    write_ply(stage / f"{name}.ply", pts, colors, drawn(out))
                 if args.side_view:
-                    save_png(out_dir / f"{name}_side.png", side_view(pts, drawn(out)))
+                    save_png(stage / f"{name}_side.png", side_view(pts, drawn(out)))
             total += len(out.objects)
             skipped = [r for j, r in out.skipped if j >= 0]
             why = f" ({len(skipped)} of {out.num_detections} skipped: {skipped[0]})" if skipped else ""
@@ -378,11 +383,18 @@ def run(args: argparse.Namespace) -> int:
                 bar.update(1)
             else:
                 print(line)
+    print(f"{len(images)} image(s), {total} object(s); poses and drawings in {out_dir}{os.sep}")
+    return 0
+
+
+@contextlib.contextmanager
+def _closing(bar):
+    """Close a tqdm bar (or nothing) on the way out."""
+    try:
+        yield bar
     finally:
         if bar is not None:
             bar.close()
-    print(f"{len(images)} image(s), {total} object(s); poses and drawings in {out_dir}{os.sep}")
-    return 0
 
 
 def drawn(out):
