@@ -7,7 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from monodiff9d.perception.depth_simulated import SimulatedLVMConfig
+from monodiff9d.perception.depth_trained import DepthNetConfig
 from monodiff9d.perception.depth_training import DepthTrainConfig, load_depth_config
+from monodiff9d.perception.segment_trained import SegmenterNetConfig
 from monodiff9d.perception.segmenter_training import SegmenterTrainConfig, load_segmenter_config
 
 REPO = Path(__file__).resolve().parents[2]
@@ -29,6 +32,14 @@ def test_the_shipped_configs_pass():
         (SegmenterTrainConfig, {"train_min_sizes": [2.5]}, "train_min_sizes: expected a list of integers"),
         (SegmenterTrainConfig, {"device": 3}, "device: expected a string or null"),
         (SegmenterTrainConfig, {"lr": float("nan")}, "lr: expected a number"),
+        # the net: sections and the backend options
+        (DepthNetConfig, {"min_depth": "x"}, "net.min_depth: expected a number, got 'x'"),
+        (DepthNetConfig, {"pretrained": "no"}, "net.pretrained: expected true or false"),
+        (DepthNetConfig, {"input_width": 256.0}, "net.input_width: expected an integer"),
+        (SegmenterNetConfig, {"fpn_channels": 2.5}, "net.fpn_channels: expected an integer, got 2.5"),
+        (SegmenterNetConfig, {"box_score_thresh": "0.5"}, "net.box_score_thresh: expected a number"),
+        (SimulatedLVMConfig, {"warp_terms": 2.5}, "simulated-lvm: warp_terms: expected an integer"),
+        (SimulatedLVMConfig, {"scale_sigma": "big"}, "simulated-lvm: scale_sigma: expected a number"),
     ],
 )
 def test_bad_values_name_their_key(cls, kw, message):
@@ -41,3 +52,10 @@ def test_a_bad_value_in_a_file_names_the_file(tmp_path):
     bad.write_text((REPO / "configs" / "depth.yaml").read_text() + "\nseed: x\n")
     with pytest.raises(ValueError, match=r"depth\.yaml.*seed: expected an integer"):
         load_depth_config(bad)
+
+
+def test_a_bad_backend_option_names_the_option():
+    from monodiff9d import perception
+
+    with pytest.raises(ValueError, match=r"warp_terms: expected an integer, got 2\.5"):
+        perception.depth_source("simulated-lvm", warp_terms=2.5)

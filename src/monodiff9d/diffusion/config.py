@@ -31,6 +31,7 @@ from typing import Literal
 
 import torch
 
+from monodiff9d.config_check import check_types
 from monodiff9d.model.pose import pose_scale
 
 BetaSchedule = Literal["linear", "squaredcos_cap_v2"]
@@ -132,6 +133,7 @@ class DiffusionConfig:
     project_rotation: bool = True
 
     def __post_init__(self) -> None:
+        check_types(self, "diffusion.")  # every field against its annotation, the YAML key named
         _check_choice("beta_schedule", self.beta_schedule, BETA_SCHEDULES)
         _check_choice("timestep_spacing", self.timestep_spacing, TIMESTEP_SPACINGS)
         _check_choice("loss", self.loss, LOSS_KINDS)

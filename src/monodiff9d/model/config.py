@@ -17,6 +17,8 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Any, Literal
 
+from monodiff9d.config_check import check_types
+
 BlockType = Literal["transformer", "mlp"]
 SkipType = Literal["concat", "residual", "none"]
 RgbBackbone = Literal["resnet18", "efficientnet_lite0", "tiny_cnn"]
@@ -90,6 +92,7 @@ class ModelConfig:
     diffusion: bool = True
 
     def __post_init__(self) -> None:
+        check_types(self, "model.")  # every field against its annotation, the YAML key named
         if self.rgb_backbone not in RGB_BACKBONES:
             raise ValueError(f"ModelConfig.rgb_backbone: expected one of {RGB_BACKBONES}, got {self.rgb_backbone!r}")
         if self.block_type not in BLOCK_TYPES:

@@ -58,6 +58,7 @@ from typing import Any
 
 import numpy as np
 
+from monodiff9d.config_check import check_types
 from monodiff9d.data.frames import FrameRef
 from monodiff9d.geometry.camera import Intrinsics
 
@@ -99,6 +100,7 @@ class SimulatedLVMConfig:
     edge_threshold: float = 0.04
 
     def __post_init__(self) -> None:
+        check_types(self, f"{NAME}: ")  # every option against its annotation, named
         if not (isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0):
             raise ValueError(f"{NAME}: seed: expected a non-negative integer, got {self.seed!r}")
         for f in ("scale_sigma", "warp_amplitude", "edge_blur_px", "edge_threshold"):

@@ -48,6 +48,7 @@ import torch.nn.functional as F
 from torch import nn
 
 import monodiff9d
+from monodiff9d.config_check import check_types
 from monodiff9d.geometry.camera import Intrinsics
 from monodiff9d.model.checkpoint import FORMAT as POSE_FORMAT
 from monodiff9d.model.checkpoint import TRAIN_FORMAT as POSE_TRAIN_FORMAT
@@ -108,6 +109,7 @@ class DepthNetConfig:
     focal_px: float = DEFAULT_FOCAL_PX
 
     def __post_init__(self) -> None:
+        check_types(self, "net.")  # every field against its annotation, the config key named
         if self.encoder not in ENCODERS:
             raise ValueError(f"net.encoder: expected one of {ENCODERS}, got {self.encoder!r}")
         for name in ("tiny_cnn_widths", "decoder_widths"):

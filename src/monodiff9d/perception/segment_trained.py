@@ -34,6 +34,7 @@ import torch
 from torch import nn
 
 import monodiff9d
+from monodiff9d.config_check import check_types
 from monodiff9d.data.categories import category
 from monodiff9d.model.checkpoint import atomic_torch_save, safe_torch_load
 from monodiff9d.perception.base import Instance
@@ -121,6 +122,7 @@ class SegmenterNetConfig:
     def __post_init__(self) -> None:
         for name in ("feature_stages", "anchor_sizes", "aspect_ratios"):
             object.__setattr__(self, name, _tuple(getattr(self, name)))
+        check_types(self, "net.")  # every field against its annotation, the config key named
         if self.backbone not in BACKBONES:
             raise ValueError(f"net.backbone: expected one of {BACKBONES}, got {self.backbone!r}")
         st = self.feature_stages
