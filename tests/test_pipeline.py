@@ -186,6 +186,18 @@ def test_bad_inputs_raise_clear_errors(weights, frame, tmp_path):
         MonoDiff9DPipeline.from_pretrained(tmp_path / "missing.pt")
     with pytest.raises(ValueError, match="unknown depth"):
         MonoDiff9DPipeline.from_pretrained(weights, depth="no-such-estimator")
+    # the pipeline's settings: numbers of the wrong type are errors naming the setting, never truncated
+    for kw, message in (
+        ({"num_inference_steps": 2.5}, "num_inference_steps: expected an integer, got 2.5"),
+        ({"num_inference_steps": 0}, r"num_inference_steps: expected an integer in \[1, 1000\], got 0"),
+        ({"num_hypotheses": True}, "num_hypotheses: expected an integer, got True"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            pipe(rgb, REAL275, masks=masks, depth=depth, **kw)
+    with pytest.raises(ValueError, match="point_seed: expected an integer, got '1'"):
+        MonoDiff9DPipeline.from_pretrained(weights, point_seed="1")
+    with pytest.raises(ValueError, match="min_score: expected a finite number, got nan"):
+        MonoDiff9DPipeline.from_pretrained(weights, min_score=float("nan"))
 
 
 def test_degenerate_predictions_are_scored_as_misses_not_a_crash(frame):

@@ -265,6 +265,22 @@ def _resolve(kind: str, value: Any, options: Mapping[str, Any] | None) -> Any:
 # ----------------------------------------------------------------------------------------------
 
 
+def _integer(name: str, value: Any, low: int, high: int | None = None) -> int:
+    """``value`` as an int in ``[low, high]``; 2.5, True or '3' are errors naming ``name`` (not truncated)."""
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        raise ValueError(f"{name}: expected an integer, got {value!r}")
+    if value < low or (high is not None and value > high):
+        bound = f"at least {low}" if high is None else f"in [{low}, {high}]"
+        raise ValueError(f"{name}: expected an integer {bound}, got {value}")
+    return int(value)
+
+
+def _number(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.number) or not np.isfinite(value):
+        raise ValueError(f"{name}: expected a finite number, got {value!r}")
+    return float(value)
+
+
 class MonoDiff9DPipeline:
     """Model + diffusion config + (optional) depth estimator and segmenter.
 
@@ -300,8 +316,8 @@ class MonoDiff9DPipeline:
         self.depth = _resolve("depth", depth, depth_options)
         self.segmenter = _resolve("segmenter", segmenter, segmenter_options)
         self.sample = sample
-        self.point_seed = int(point_seed)
-        self.min_score = float(min_score)
+        self.point_seed = _integer("point_seed", point_seed, 0)
+        self.min_score = _number("min_score", min_score)
         self._schedulers: dict[int, Any] = {}
         #: how the weights were made (steps, seed, git commit, training config), as stored in the weights file
         self.provenance: dict[str, Any] = {}
@@ -394,6 +410,10 @@ class MonoDiff9DPipeline:
         if len(objects) == 0:
             z = np.zeros((0, 3))
             return ObjectPredictions(np.zeros((0, 3, 3)), z, z.copy())
+        if num_inference_steps is not None:
+            _integer("num_inference_steps", num_inference_steps, 1, self.diffusion.num_train_timesteps)
+        if num_hypotheses is not None:
+            _integer("num_hypotheses", num_hypotheses, 1)
         rgb, points, cats = objects.rgb.to(device), objects.points.to(device), objects.category.to(device)
         cond = model.encode(rgb, points)
         spread = None
