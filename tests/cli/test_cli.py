@@ -11,6 +11,7 @@ import pytest
 from monodiff9d.cli.main import main
 from monodiff9d.cli.weights import weights_dir
 from monodiff9d.evaluation.results import ImageResult, save_results_dir
+from monodiff9d.outputs import MARKER
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +41,7 @@ def test_evaluate_results_legacy_reproduces_published_table(golden_results_dir, 
         "35.2",
         "49.7",
     ]
-    assert {p.name for p in (tmp_path / "rep").iterdir()} == {"report.md", "metrics.json", "ap_curves.png"}
+    assert {p.name for p in (tmp_path / "rep").iterdir()} == {"report.md", "metrics.json", "ap_curves.png", MARKER}
     metrics = json.loads((tmp_path / "rep" / "metrics.json").read_text())
     assert metrics["variant"] == "legacy"
     assert metrics["headline"]["mean"]["IoU25"] == pytest.approx(0.7252376673397364, abs=1e-9)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import re
 
 import pytest
 import torch
@@ -71,7 +72,11 @@ class _Evil:
 def test_unsafe_checkpoint_is_refused(tmp_path):
     f = tmp_path / "evil.pt"
     torch.save({"x": _Evil()}, f)
-    with pytest.raises(ValueError, match=r"evil\.pt: not a loadable checkpoint with weights_only=True"):
+    message = (
+        "evil.pt: not a checkpoint that loads safely (refused by torch.load(weights_only=True), nothing in it was "
+        "run: Unsupported global: GLOBAL print was not an allowed global by default.)"
+    )
+    with pytest.raises(ValueError, match=re.escape(message)):
         safe_torch_load(f)
     with pytest.raises(FileNotFoundError, match=r"missing\.pt"):
         safe_torch_load(tmp_path / "missing.pt")

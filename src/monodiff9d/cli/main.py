@@ -56,7 +56,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
     except (FileNotFoundError, NotADirectoryError, PermissionError, ValueError, KeyError, OSError) as e:
         # Library code raises errors that name the file or argument; show them without a traceback.
-        print(f"monodiff9d {args.command}: error: {e}", file=sys.stderr)
+        # One line, whatever the message: a library's multi-line text must not break the promise.
+        message = " ".join(line.strip() for line in str(e).splitlines() if line.strip())
+        print(f"monodiff9d {args.command}: error: {message}", file=sys.stderr)
         return 2
 
 

@@ -9,6 +9,7 @@ never sees half a file); read with ``torch.load(weights_only=True)`` (no code ru
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import zipfile
 from collections.abc import Mapping
@@ -60,7 +61,20 @@ def safe_torch_load(
     try:
         return torch.load(path, map_location=map_location, weights_only=True, mmap=mmap and zipfile.is_zipfile(path))
     except Exception as e:  # UnpicklingError, RuntimeError, EOFError ... depending on the damage
-        raise ValueError(f"{path}: not a loadable checkpoint with weights_only=True ({type(e).__name__}: {e})") from e
+        raise ValueError(f"{path}: not a checkpoint that loads safely ({_load_error(e)})") from e
+
+
+def _load_error(e: Exception) -> str:
+    """One line for a failed ``torch.load``: torch's weights-only message is a page of advice to load the file
+    unsafely, which is exactly what must not happen; its one useful line is the reason after
+    ``WeightsUnpickler error:`` (e.g. ``Unsupported global: GLOBAL posix.system``)."""
+    text = str(e)
+    m = re.search(r"WeightsUnpickler error:\s*(.+)", text)
+    if m:
+        reason = m.group(1).split(" Please use")[0].strip()  # drop the advice to allow-list the global
+        return f"refused by torch.load(weights_only=True), nothing in it was run: {reason}"
+    first = next((line.strip() for line in text.splitlines() if line.strip()), "")
+    return f"{type(e).__name__}: {first}" if first else type(e).__name__
 
 
 def checkpoint_dict(

@@ -1,0 +1,352 @@
+"""The bad-input matrix: every command, every input, as a hostile new user would try them.
+
+Each case runs the real command line in-process and must give exit code 2, exactly one ``error:`` line on stderr
+that names the file or option (the ``expect`` fragment), no traceback (an exception the entry point does not turn
+into a message escapes ``main`` and fails the test), and no change on disk: the case's working folder and the
+shared inputs are compared file by file before and after, so nothing half-written is left and nothing is
+overwritten. Inputs are real files (the REAL275 frame, its Mask R-CNN pickle, a weights file as ``train`` writes
+it) or real files damaged the way users damage them (truncated, zero bytes, the wrong bit depth, a malicious
+pickle). The classes and the promised behaviour are listed in the README ("What happens with bad input");
+add a case here with every new command or input.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import pickle
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from monodiff9d.cli.main import main
+
+REPO = Path(__file__).resolve().parents[2]
+FRAME = "Real/test/scene_4/0004"
+
+
+class _Payload:
+    """A pickle that runs a shell command when a plain ``pickle.load`` reads it."""
+
+    def __init__(self, target: Path) -> None:
+        self.target = target
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.target}",))
+
+
+@dataclasses.dataclass(frozen=True)
+class Inputs:
+    """Real files and damaged copies, made once (read-only for the cases)."""
+
+    root: Path
+    color: Path
+    depth: Path
+    mrcnn: Path
+    weights: Path
+    results: Path
+    real275: Path
+    pwned: Path  # must never exist: the malicious pickles would create it
+
+    def p(self, name: str) -> Path:
+        return self.root / name
+
+
+@pytest.fixture(scope="module")
+def inputs(real275_dir, tiny_weights, tmp_path_factory) -> Inputs:
+    root = tmp_path_factory.mktemp("bad_inputs")
+    frame = real275_dir / FRAME
+    color, depth = frame.parent / "0004_color.png", frame.parent / "0004_depth.png"
+    mrcnn = real275_dir / "mrcnn_results/real_test/results_test_scene_4_0004.pkl"
+    pwned = root / "PWNED"
+    raw = color.read_bytes()
+    (root / "truncated.png").write_bytes(raw[: len(raw) // 3])
+    (root / "empty.png").write_bytes(b"")
+    (root / "text.png").write_text("not an image\n")
+    Image.fromarray(np.zeros((480, 640), np.uint8)).save(root / "depth8.png")
+    Image.fromarray(np.zeros((10, 10), np.uint8)).save(root / "mask_small.png")
+    np.save(root / "depth_small.npy", np.ones((10, 10), np.float32))
+    np.save(root / "depth_nan.npy", np.full((480, 640), np.nan, np.float32))
+    (root / "garbage.pt").write_bytes(b"\x00not a checkpoint" * 10)
+    (root / "evil.pt").write_bytes(pickle.dumps(_Payload(pwned), protocol=2))
+    (root / "config.yaml").write_text((REPO / "configs" / "compact.yaml").read_text())
+    # results folders: one NaN size row, one malicious pickle, one float class id
+    good = {k: v for k, v in _load(mrcnn).items()}
+    for name, change in {
+        "res_nan": {"pred_scales": "nan"},
+        "res_zero_rot": {"pred_RTs": "zero"},
+        "res_float_class": {"pred_class_ids": "float"},
+    }.items():
+        d = _results_dict(good, change)
+        (root / name).mkdir()
+        with (root / name / "results_0000.pkl").open("wb") as f:
+            pickle.dump(d, f, protocol=4)
+    (root / "res_evil").mkdir()
+    (root / "res_evil" / "results_0000.pkl").write_bytes(pickle.dumps(_Payload(pwned), protocol=2))
+    (root / "res_ok").mkdir()
+    with (root / "res_ok" / "results_0000.pkl").open("wb") as f:
+        pickle.dump(_results_dict(good, {}), f, protocol=4)
+    (root / "foreign").mkdir()
+    (root / "foreign" / "thesis.tex").write_text("precious\n")
+    (root / "a_file").write_text("x\n")
+    return Inputs(root, color, depth, mrcnn, tiny_weights, root / "res_ok", real275_dir, pwned)
+
+
+def _load(path: Path) -> dict:
+    from monodiff9d.data.io import load_pickle
+
+    return dict(load_pickle(path))
+
+
+def _results_dict(mrcnn: dict, change: dict) -> dict:
+    """A results pickle of the official layout for the real frame: one prediction per detected mask."""
+    n = len(mrcnn["class_ids"])
+    RT = np.tile(np.eye(4), (n, 1, 1))
+    RT[:, 2, 3] = 1.0
+    d = {
+        "image_id": "0000",
+        "gt_class_ids": np.asarray(mrcnn["class_ids"], np.int64),
+        "gt_RTs": RT.copy(),
+        "gt_scales": np.full((n, 3), 0.1),
+        "gt_handle_visibility": np.ones(n, np.int64),
+        "pred_class_ids": np.asarray(mrcnn["class_ids"], np.int64),
+        "pred_RTs": RT.copy(),
+        "pred_scales": np.full((n, 3), 0.1),
+        "pred_scores": np.ones(n),
+    }
+    if change.get("pred_scales") == "nan":
+        d["pred_scales"][0, 1] = np.nan
+    if change.get("pred_RTs") == "zero":
+        d["pred_RTs"][0, :3, :3] = 0.0
+    if change.get("pred_class_ids") == "float":
+        d["pred_class_ids"] = d["pred_class_ids"].astype(np.float64) + 0.7
+    return d
+
+
+def _snapshot(*folders: Path) -> dict[str, bytes]:
+    out = {}
+    for folder in folders:
+        for p in sorted(folder.rglob("*")):
+            out[str(p)] = p.read_bytes() if p.is_file() else b"<dir>"
+    return out
+
+
+@dataclasses.dataclass(frozen=True)
+class Case:
+    id: str
+    argv: Callable[[Inputs, Path], list]
+    expect: Callable[[Inputs, Path], str]
+
+
+def _s(text: str) -> Callable[[Inputs, Path], str]:
+    return lambda i, w: text
+
+
+def _predict(i: Inputs, w: Path, *extra, image=None, checkpoint=None) -> list:
+    image = i.color if image is None else image
+    ck = i.weights if checkpoint is None else checkpoint
+    base = ["predict", image, "--camera", "real275", "--checkpoint", ck, "--depth-file", i.depth]
+    if not any(str(e).startswith("--masks") for e in extra):
+        base += ["--masks", i.mrcnn]
+    if "--out" not in extra:
+        base += ["--out", w / "out"]
+    return [*base, *extra]
+
+
+def _train(i: Inputs, w: Path, *sets, config=None) -> list:
+    cfg = i.p("config.yaml") if config is None else config
+    argv = ["train", "--config", cfg, "--set", f"out_dir={w / 'run'}", "--no-progress"]
+    for s in sets:
+        argv += ["--set", s]
+    return argv
+
+
+def _eval(i: Inputs, w: Path, *extra, checkpoint=None) -> list:
+    ck = i.weights if checkpoint is None else checkpoint
+    base = ["evaluate", "--data", i.real275, "--split", "real_test", "--checkpoint", ck, "--no-progress"]
+    return [*base, *extra] if "--out" in extra else [*base, *extra, "--out", w / "out"]
+
+
+CASES = [
+    # --- predict: the image, the camera, the model, depth, masks, numbers, the output folder -------------------
+    Case("predict-missing-image", lambda i, w: _predict(i, w, image=w / "nope.png"), lambda i, w: str(w / "nope.png")),
+    Case("predict-truncated-png", lambda i, w: _predict(i, w, image=i.p("truncated.png")), _s("truncated.png")),
+    Case("predict-zero-byte-png", lambda i, w: _predict(i, w, image=i.p("empty.png")), _s("empty.png")),
+    Case("predict-text-as-png", lambda i, w: _predict(i, w, image=i.p("text.png")), _s("text.png")),
+    Case("predict-missing-weights", lambda i, w: _predict(i, w, checkpoint=w / "m.pt"), lambda i, w: str(w / "m.pt")),
+    Case("predict-garbage-weights", lambda i, w: _predict(i, w, checkpoint=i.p("garbage.pt")), _s("garbage.pt")),
+    Case("predict-malicious-weights", lambda i, w: _predict(i, w, checkpoint=i.p("evil.pt")), _s("evil.pt")),
+    Case("predict-steps-zero", lambda i, w: _predict(i, w, "--steps", "0"), _s("--steps")),
+    Case("predict-hypotheses-neg", lambda i, w: _predict(i, w, "--hypotheses", "-1"), _s("--hypotheses")),
+    Case("predict-steps-float", lambda i, w: _predict(i, w, "--steps", "2.5"), _s("--steps")),
+    Case(
+        "predict-bad-intrinsics",
+        lambda i, w: ["predict", i.color, "--intrinsics", "1,2", "--out", w],
+        _s("--intrinsics"),
+    ),
+    Case(
+        "predict-nan-intrinsics",
+        lambda i, w: [*_predict(i, w)[:2], "--intrinsics", "nan,1,1,1", *_predict(i, w)[4:]],
+        _s("intrinsics"),
+    ),
+    Case(
+        "predict-depth-wrong-shape",
+        lambda i, w: [*_predict(i, w)[:6], "--depth-file", i.p("depth_small.npy"), *_predict(i, w)[8:]],
+        _s("depth_small.npy"),
+    ),
+    Case(
+        "predict-depth-8-bit",
+        lambda i, w: [*_predict(i, w)[:6], "--depth-file", i.p("depth8.png"), *_predict(i, w)[8:]],
+        _s("depth8.png"),
+    ),
+    Case(
+        "predict-mask-wrong-size",
+        lambda i, w: _predict(i, w, "--masks", i.p("mask_small.png")),
+        _s("mask_small.png"),
+    ),
+    Case("predict-garbage-masks-pickle", lambda i, w: _predict(i, w, "--masks", i.p("garbage.pt")), _s("garbage.pt")),
+    Case("predict-malicious-masks-pickle", lambda i, w: _predict(i, w, "--masks", i.p("evil.pt")), _s("evil.pt")),
+    Case("predict-out-is-a-file", lambda i, w: _predict(i, w, "--out", i.p("a_file")), _s("a_file")),
+    Case("predict-out-not-empty", lambda i, w: _predict(i, w, "--out", i.p("foreign")), _s("--force")),
+    Case(
+        "predict-force-foreign-folder",
+        lambda i, w: _predict(i, w, "--out", i.p("foreign"), "--force"),
+        _s("not a folder monodiff9d wrote"),
+    ),
+    # --- evaluate ------------------------------------------------------------------------------------------------
+    Case("evaluate-missing-root", lambda i, w: [*_eval(i, w)[:2], w / "none", *_eval(i, w)[3:]], _s("none")),
+    Case("evaluate-bad-split", lambda i, w: [*_eval(i, w)[:4], "real_tset", *_eval(i, w)[5:]], _s("real_tset")),
+    Case("evaluate-garbage-weights", lambda i, w: _eval(i, w, checkpoint=i.p("garbage.pt")), _s("garbage.pt")),
+    Case("evaluate-malicious-weights", lambda i, w: _eval(i, w, checkpoint=i.p("evil.pt")), _s("evil.pt")),
+    Case("evaluate-frames-zero", lambda i, w: _eval(i, w, "--frames", "0"), _s("--frames")),
+    Case("evaluate-out-not-empty", lambda i, w: _eval(i, w, "--out", i.p("foreign")), _s("--force")),
+    # --- evaluate-results: degenerate rows, unsafe pickles, the pattern, the report folder -----------------------
+    Case("results-missing-dir", lambda i, w: ["evaluate-results", w / "none"], _s("none")),
+    Case("results-nan-scale", lambda i, w: ["evaluate-results", i.p("res_nan")], _s("pred_scales")),
+    Case("results-zero-rotation", lambda i, w: ["evaluate-results", i.p("res_zero_rot")], _s("pred_RTs")),
+    Case("results-float-class", lambda i, w: ["evaluate-results", i.p("res_float_class")], _s("pred_class_ids")),
+    Case("results-malicious", lambda i, w: ["evaluate-results", i.p("res_evil")], _s("results_0000.pkl")),
+    Case(
+        "results-absolute-pattern",
+        lambda i, w: ["evaluate-results", i.results, "--pattern", "/etc/*.pkl"],
+        _s("pattern"),
+    ),
+    Case("results-out-not-empty", lambda i, w: ["evaluate-results", i.results, "--out", i.p("foreign")], _s("--force")),
+    Case("results-force-without-out", lambda i, w: ["evaluate-results", i.results, "--force"], _s("--force")),
+    # --- convert-official ----------------------------------------------------------------------------------------
+    Case(
+        "convert-missing-input",
+        lambda i, w: ["convert-official", w / "none.pth", w / "m.pt"],
+        lambda i, w: str(w / "none.pth"),
+    ),
+    Case(
+        "convert-garbage",
+        lambda i, w: ["convert-official", i.p("garbage.pt"), w / "m.pt"],
+        _s("garbage.pt"),
+    ),
+    Case(
+        "convert-malicious",
+        lambda i, w: ["convert-official", i.p("evil.pt"), w / "m.pt"],
+        _s("evil.pt"),
+    ),
+    Case(
+        "convert-out-exists",
+        lambda i, w: ["convert-official", i.p("garbage.pt"), i.p("a_file")],
+        _s("--force"),
+    ),
+    # --- train: the config file and its values -------------------------------------------------------------------
+    Case("train-missing-config", lambda i, w: _train(i, w, config=w / "none.yaml"), _s("none.yaml")),
+    Case("train-config-is-garbage", lambda i, w: _train(i, w, config=i.p("garbage.pt")), _s("garbage.pt")),
+    Case("train-seed-string", lambda i, w: _train(i, w, "seed=x"), _s("seed: expected an integer")),
+    Case("train-max-steps-float", lambda i, w: _train(i, w, "max_steps=2.7"), _s("max_steps")),
+    Case("train-device-tpu", lambda i, w: _train(i, w, "device=tpu9"), _s("device")),
+    Case("train-batch-sizes-float", lambda i, w: _train(i, w, "data.batch_sizes=[2.5]"), _s("data.batch_sizes")),
+    Case("train-batch-sizes-string", lambda i, w: _train(i, w, "data.batch_sizes=abc"), _s("data.batch_sizes")),
+    Case("train-set-into-scalar", lambda i, w: _train(i, w, "seed.b=1"), _s("seed")),
+    Case("train-unknown-key", lambda i, w: _train(i, w, "optim.lr_maxx=1"), _s("lr_maxx")),
+    Case("train-model-heads-float", lambda i, w: _train(i, w, "model.num_heads=2.5"), _s("model.num_heads")),
+    Case("train-diffusion-steps-zero", lambda i, w: _train(i, w, "diffusion.sampling_steps=0"), _s("sampling_steps")),
+    Case("train-set-without-equals", lambda i, w: [*_train(i, w), "--set", "seed"], _s("KEY=VALUE")),
+    Case(
+        "train-resume-missing",
+        lambda i, w: [*_train(i, w), "--resume", w / "no.pt"],
+        lambda i, w: str(w / "no.pt"),
+    ),
+    Case("train-resume-malicious", lambda i, w: [*_train(i, w), "--resume", i.p("evil.pt")], _s("evil.pt")),
+    # --- synth, data check ---------------------------------------------------------------------------------------
+    Case("synth-scenes-zero", lambda i, w: ["synth", "--out", w / "d", "--scenes", "0"], _s("scenes")),
+    Case("synth-workers-zero", lambda i, w: ["synth", "--out", w / "d", "--workers", "0"], _s("workers")),
+    Case(
+        "synth-objects-reversed",
+        lambda i, w: ["synth", "--out", w / "d", "--min-objects", "5", "--max-objects", "2"],
+        _s("objects"),
+    ),
+    Case("synth-out-is-a-file", lambda i, w: ["synth", "--out", i.p("a_file"), "--scenes", "1"], _s("a_file")),
+    Case("data-check-missing-root", lambda i, w: ["data", "check", w / "none"], _s("none")),
+    Case("data-check-root-is-a-file", lambda i, w: ["data", "check", i.p("a_file")], _s("a_file")),
+    Case(
+        "data-check-max-frames-zero", lambda i, w: ["data", "check", i.real275, "--max-frames", "0"], _s("--max-frames")
+    ),
+    # --- demo ----------------------------------------------------------------------------------------------------
+    Case("demo-steps-zero", lambda i, w: ["demo", "--out", w / "d", "--steps", "0"], _s("--steps")),
+    Case("demo-missing-image", lambda i, w: ["demo", "--out", w / "d", "--image", w / "n.png"], _s("n.png")),
+    Case("demo-missing-config", lambda i, w: ["demo", "--out", w / "d", "--config", w / "c.yaml"], _s("c.yaml")),
+    Case("demo-out-foreign", lambda i, w: ["demo", "--out", i.p("foreign")], _s("not a folder monodiff9d wrote")),
+]
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_bad_input(case: Case, inputs: Inputs, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # anything written to a relative default path would show in the snapshot
+    work = tmp_path / "work"
+    work.mkdir()
+    argv = [str(a) for a in case.argv(inputs, work)]
+    before = _snapshot(tmp_path, inputs.root)
+    usage = False
+    try:
+        code = main(argv)
+    except SystemExit as e:  # argparse's usage errors: the usage, then one error line
+        code, usage = e.code, True
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert code == 2, f"exit {code}, stderr:\n{err}"
+    assert "Traceback" not in err
+    assert len(lines) == 1 or (usage and lines[0].startswith("usage:")), f"not one line:\n{err}"
+    assert lines[-1].startswith("monodiff9d ") and "error:" in lines[-1], err
+    assert case.expect(inputs, work) in lines[-1], err
+    assert _snapshot(tmp_path, inputs.root) == before, "files were written, changed or left behind"
+    assert not inputs.pwned.exists(), "a malicious pickle ran code"
+
+
+def test_the_matrix_covers_every_command():
+    from monodiff9d.cli.main import SUBCOMMANDS
+
+    covered = {c.id.split("-")[0] for c in CASES}
+    aliases = {"results": "evaluate_results", "convert": "convert_official", "data": "data"}
+    covered = {aliases.get(c, c) for c in covered}
+    # env reads nothing; depth, train-depth and train-segmenter have their own files' tests (listed below)
+    assert set(SUBCOMMANDS) - covered <= {"env", "depth", "train_depth", "train_segmenter"}
+
+
+def test_an_interrupted_predict_keeps_the_old_output(inputs, tmp_path, capsys, monkeypatch):
+    """Ctrl-C in the middle of ``predict --force`` (here: while it draws, after the JSON is written) leaves the
+    earlier output exactly as it was, and no staging folder beside it."""
+    import monodiff9d.drawing
+
+    out = tmp_path / "out"
+    argv = [str(a) for a in _predict(inputs, tmp_path, "--out", out)]
+    assert main(argv) == 0
+    assert (out / "0004_color.json").is_file()
+    before = _snapshot(tmp_path)
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(monodiff9d.drawing, "save_png", interrupted)
+    capsys.readouterr()
+    assert main([*argv, "--force", "--seed", "1"]) == 130
+    assert "interrupted" in capsys.readouterr().err
+    assert _snapshot(tmp_path) == before
