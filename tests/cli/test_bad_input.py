@@ -290,6 +290,55 @@ CASES = [
     Case(
         "data-check-max-frames-zero", lambda i, w: ["data", "check", i.real275, "--max-frames", "0"], _s("--max-frames")
     ),
+    # --- depth precompute, train-depth, train-segmenter ----------------------------------------------------------
+    Case(
+        "depth-unknown-estimator",
+        lambda i, w: ["depth", "precompute", i.real275, "--estimator", "dinov9"],
+        _s("dinov9"),
+    ),
+    Case(
+        "depth-missing-root",
+        lambda i, w: ["depth", "precompute", w / "none", "--estimator", "simulated-lvm"],
+        _s("none"),
+    ),
+    Case(
+        "depth-bad-option",
+        lambda i, w: ["depth", "precompute", i.real275, "--estimator", "simulated-lvm", "--option", "warp_terms=2.5"],
+        _s("warp_terms"),
+    ),
+    Case(
+        "depth-bad-shard",
+        lambda i, w: ["depth", "precompute", i.real275, "--estimator", "sensor", "--shard", "3/2"],
+        _s("--shard"),
+    ),
+    Case(
+        "train_depth-seed-string",
+        lambda i, w: [
+            "train-depth",
+            "--config",
+            REPO / "configs/depth.yaml",
+            "--set",
+            "seed=x",
+            "--set",
+            f"out_dir={w}/r",
+        ],
+        _s("seed: expected an integer"),
+    ),
+    Case(
+        "train_depth-net-string",
+        lambda i, w: ["train-depth", "--config", REPO / "configs/depth.yaml", "--set", "net.min_depth=near"],
+        _s("net.min_depth"),
+    ),
+    Case(
+        "train_segmenter-missing-config",
+        lambda i, w: ["train-segmenter", "--config", w / "seg.yaml"],
+        _s("seg.yaml"),
+    ),
+    Case(
+        "train_segmenter-float-steps",
+        lambda i, w: ["train-segmenter", "--config", REPO / "configs/segmenter.yaml", "--set", "max_steps=2.5"],
+        _s("max_steps"),
+    ),
     # --- demo ----------------------------------------------------------------------------------------------------
     Case("demo-steps-zero", lambda i, w: ["demo", "--out", w / "d", "--steps", "0"], _s("--steps")),
     Case("demo-missing-image", lambda i, w: ["demo", "--out", w / "d", "--image", w / "n.png"], _s("n.png")),
@@ -325,10 +374,9 @@ def test_the_matrix_covers_every_command():
     from monodiff9d.cli.main import SUBCOMMANDS
 
     covered = {c.id.split("-")[0] for c in CASES}
-    aliases = {"results": "evaluate_results", "convert": "convert_official", "data": "data"}
+    aliases = {"results": "evaluate_results", "convert": "convert_official"}
     covered = {aliases.get(c, c) for c in covered}
-    # env reads nothing; depth, train-depth and train-segmenter have their own files' tests (listed below)
-    assert set(SUBCOMMANDS) - covered <= {"env", "depth", "train_depth", "train_segmenter"}
+    assert set(SUBCOMMANDS) - covered <= {"env"}  # env reads no input
 
 
 def test_an_interrupted_predict_keeps_the_old_output(inputs, tmp_path, capsys, monkeypatch):
