@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from monodiff9d.cli import data as data_cli
 from monodiff9d.cli.main import main
-from monodiff9d.data.check import check_root, sample_indices
+from monodiff9d.data.check import QUICK_FRAMES, check_root, sample_indices
 from monodiff9d.data.io import load_pickle, save_pickle
 
 FRAME = "Real/test/scene_4/0004"
@@ -268,6 +269,7 @@ def test_quick_sample_is_seeded_spread_and_complete():
     assert [i // 13_750 for i in idx] == list(range(20))  # one per twentieth of the list
     assert sample_indices(21, 20) == sorted(set(sample_indices(21, 20))) and len(sample_indices(21, 20)) == 20
     assert sample_indices(5, 20) == [0, 1, 2, 3, 4]
+    assert data_cli.QUICK_FRAMES == QUICK_FRAMES  # the CLI keeps its own copy (no numpy at --help)
 
 
 def test_quick_and_workers(synth_copy):

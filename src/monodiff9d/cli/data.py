@@ -38,9 +38,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
             "each other (sizes, instance ids, boxes); files that belong to no frame are listed as orphans. "
             "Reports frames, objects per category and the decode rate."
             "\n\n"
-            "Speed: about 35 frames/s per worker thread for 640x480 frames (measured on a synthetic root, "
-            "one thread of a 2-core machine, warm cache), so CAMERA train's 275K frames take about 2 h on one "
-            "thread; use --quick for a first look and --workers for the full pass."
+            "Speed: 25-35 frames/s per core for 640x480 frames (measured on an 80-frame 'monodiff9d synth' root "
+            "and on copies of a REAL275 frame, one thread, warm cache), so CAMERA train's 275K frames take about "
+            "2-3 h on one core; each split's 'inspected in' line gives the rate seen. Use --quick for a first "
+            "look and --workers for the full pass."
             "\n\n"
             "Exit status: 0 nothing wrong, 1 problems found, 2 bad arguments.",
             "monodiff9d data check data/ --quick",

@@ -29,9 +29,10 @@ Cross-file rules (NOCS frames)
 The NOCS conventions, from the NOCS ``dataset.py`` and the SPD/DPDN ``process_data`` that wrote the
 processed labels (the REAL275 frame and the synthetic scenes follow them): ``_meta.txt`` lists every
 instance placed in the scene, background/distractor objects (class 0) and objects hidden in this
-view included (a CAMERA25 frame lists ~15 lines for 4 visible objects); the mask holds the visible
-ones (255 = background); the label keeps the visible meta instances of classes 1..6, minus a few
-(fewer than 64 depth pixels, a faulty CAMERA mug model), with the mask's exact box. Hence:
+view included (CAMERA25's val/0000/0000_meta.txt has 15 lines for 4 objects in view, NOCS issue
+#31); the mask holds the visible ones (255 = background); the label keeps the visible meta
+instances of classes 1..6, minus a few (fewer than 64 depth pixels, a faulty CAMERA mug model),
+with the mask's exact box. Hence:
 
 * error (``INCONSISTENT``): an image (depth, mask, coord, monocular depth, Mask R-CNN masks) whose
   size differs from the colour image's; a label instance with no ``_meta.txt`` line (e.g. meta lists
@@ -56,12 +57,14 @@ per split spread over the whole list (one random frame in each of N equal strata
 
 Speed
 -----
-Each split reports its decode rate. Measured on a synthetic root (``monodiff9d synth --scenes 4
---frames 20``, 640x480, 80 frames; warm page cache, one thread of a shared 2-core machine): about
-35 frames/s with labels, Mask R-CNN-less; so CAMERA train's 275K frames take about 2 h 10 min on one
-thread, and ``workers`` threads (Pillow and numpy release the GIL while decoding) divide that by up
-to the core count. Rerun: ``monodiff9d data check ROOT --workers 1`` and read the ``inspected in``
-line. Disk reads of a cold cache come on top.
+Each split's report line ``inspected in T s (R frames/s ...)`` gives the rate and, for a partial
+check, how long all its frames would take. Measured with one thread, warm page cache, on a shared
+2-core machine (wall time was contention-bound there, so the numbers are frames per CPU-second):
+a synthetic root of 80 frames (``monodiff9d synth --out S --scenes 4 --frames 20``, 640x480, ~170 KB
+colour PNGs): 33-37 frames/s; 40 copies of the REAL275 frame (650 KB colour PNGs, plus its Mask R-CNN
+pickle): 24-28 frames/s. CAMERA train's 275K frames are thus about 2-3 h of one core;
+``workers`` threads share that out (Pillow and numpy release the GIL while decoding; the gain was not
+measurable cleanly on the shared machine). Rerun: ``monodiff9d data check S --workers 1``.
 """
 
 from __future__ import annotations
@@ -545,16 +548,22 @@ def _choose(refs: Sequence[_T], max_frames: int | None, quick: int | None) -> li
     return list(refs if max_frames is None else refs[:max_frames])
 
 
-def _scan_split(base: Path) -> tuple[dict[tuple[str, str], set[str]], list[Path]]:
+def _scan_split(base: Path) -> tuple[dict[tuple[str, str], frozenset[str]], list[Path]]:
     """One listing of a split folder: (scene, frame) -> the suffixes of its ``<frame>_<suffix>`` files,
-    and the files that fit no frame (loose in the split folder, or without ``_`` in a scene folder)."""
-    groups: dict[tuple[str, str], set[str]] = {}
+    and the files that fit no frame (loose in the split folder, or without ``_`` in a scene folder).
+
+    The suffix sets are shared between frames that have the same files (CAMERA train: 275K frames,
+    a handful of distinct sets), so the listing stays small.
+    """
+    groups: dict[tuple[str, str], frozenset[str]] = {}
+    shared: dict[frozenset[str], frozenset[str]] = {}
     loose: list[Path] = []
     with os.scandir(base) as scenes:
         for scene in sorted(scenes, key=lambda e: e.name):
             if not scene.is_dir():
                 loose.append(Path(scene.path))
                 continue
+            frames: dict[str, set[str]] = {}
             with os.scandir(scene.path) as entries:
                 for e in entries:
                     if not e.is_file():
@@ -563,19 +572,25 @@ def _scan_split(base: Path) -> tuple[dict[tuple[str, str], set[str]], list[Path]
                     if not sep or not frame or not suffix:
                         loose.append(Path(e.path))
                         continue
-                    groups.setdefault((scene.name, frame), set()).add(suffix)
+                    frames.setdefault(frame, set()).add(suffix)
+            for frame, sfx in frames.items():
+                key = frozenset(sfx)
+                groups[(scene.name, frame)] = shared.setdefault(key, key)
     return groups, loose
 
 
 def _inspect(report: SplitReport, chosen: Sequence[_T], inspect: Callable[[_T], _FrameResult], workers: int) -> None:
+    """Inspect ``chosen`` (in ``workers`` threads, in chunks: memory stays flat) and merge in frame order."""
     t0 = time.perf_counter()
     if workers > 1 and len(chosen) > 1:
+        step = 64 * workers
         with ThreadPoolExecutor(max_workers=workers) as pool:
-            results = list(pool.map(inspect, chosen))
+            for i in range(0, len(chosen), step):
+                for res in pool.map(inspect, chosen[i : i + step]):
+                    res.merge_into(report)
     else:
-        results = [inspect(ref) for ref in chosen]
-    for res in results:
-        res.merge_into(report)
+        for ref in chosen:
+            inspect(ref).merge_into(report)
     report.seconds = time.perf_counter() - t0
 
 
@@ -593,7 +608,7 @@ def _check_nocs(
     lp = list_path(root, folder, split)
     base = root / dataset_folder(root, folder) / split
     report = SplitReport(f"{folder}/{split}")
-    groups: dict[tuple[str, str], set[str]] = {}
+    groups: dict[tuple[str, str], frozenset[str]] = {}
     loose: list[Path] = []
     if base.is_dir():
         groups, loose = _scan_split(base)
@@ -640,7 +655,7 @@ def _check_nocs(
         det_dir = None
 
     def inspect(ref: NocsFrameRef) -> _FrameResult:
-        sfx = frozenset(groups.get((ref.scene, ref.frame), ()))
+        sfx = groups.get((ref.scene, ref.frame), frozenset())
         return _inspect_nocs(ref, read_labels, extents, det_dir, sfx)
 
     _inspect(report, chosen, inspect, workers)
