@@ -317,7 +317,7 @@ class MonoDiff9DPipeline:
         self.segmenter = _resolve("segmenter", segmenter, segmenter_options)
         self.sample = sample
         self.point_seed = _integer("point_seed", point_seed, 0)
-        self.min_score = _number("min_score", min_score)
+        self.min_score = min_score
         self._schedulers: dict[int, Any] = {}
         #: how the weights were made (steps, seed, git commit, training config), as stored in the weights file
         self.provenance: dict[str, Any] = {}
@@ -367,9 +367,30 @@ class MonoDiff9DPipeline:
         return p.device if p is not None else torch.device("cpu")
 
     def to(self, device: torch.device | str) -> MonoDiff9DPipeline:
-        """Move the pose model to ``device`` (perception backends keep their own device option)."""
-        self.model.to(device)
+        """Move the pose model to ``device`` (perception backends keep their own device option).
+
+        Raises:
+            ValueError: ``device`` is not a device name, or names one this machine does not have.
+        """
+        try:
+            dev = torch.device(device)
+        except (RuntimeError, TypeError) as e:
+            raise ValueError(f"device: expected cpu, cuda, cuda:N or mps, got {device!r}") from e
+        try:
+            self.model.to(dev)
+        except (RuntimeError, AssertionError) as e:  # torch asserts when it was built without CUDA
+            first = next((line for line in str(e).splitlines() if line.strip()), type(e).__name__)
+            raise ValueError(f"device {device}: not usable here ({first})") from e
         return self
+
+    @property
+    def min_score(self) -> float:
+        """Detections below this score are dropped before pose estimation."""
+        return self._min_score
+
+    @min_score.setter
+    def min_score(self, value: float) -> None:
+        self._min_score = _number("min_score", value)
 
     def _scheduler(self, steps: int) -> Any:
         if steps not in self._schedulers:

@@ -209,6 +209,8 @@ CASES = [
     ),
     Case("predict-garbage-masks-pickle", lambda i, w: _predict(i, w, "--masks", i.p("garbage.pt")), _s("garbage.pt")),
     Case("predict-malicious-masks-pickle", lambda i, w: _predict(i, w, "--masks", i.p("evil.pt")), _s("evil.pt")),
+    Case("predict-nan-min-score", lambda i, w: _predict(i, w, "--min-score", "nan"), _s("--min-score")),
+    Case("predict-unknown-device", lambda i, w: _predict(i, w, "--device", "tpu"), _s("device")),
     Case("predict-out-is-a-file", lambda i, w: _predict(i, w, "--out", i.p("a_file")), _s("a_file")),
     Case("predict-out-not-empty", lambda i, w: _predict(i, w, "--out", i.p("foreign")), _s("--force")),
     Case(

@@ -12,6 +12,7 @@ import argparse
 import contextlib
 import glob
 import json
+import math
 import os
 from pathlib import Path
 
@@ -308,6 +309,8 @@ def run(args: argparse.Namespace) -> int:
     for flag, v in (("--steps", args.steps), ("--hypotheses", args.hypotheses)):
         if v is not None and v < 1:
             raise ValueError(f"{flag}: expected a positive integer, got {v}")
+    if not math.isfinite(args.min_score):
+        raise ValueError(f"--min-score: expected a finite number, got {args.min_score}")
     if args.categories and not args.masks:
         raise ValueError("--categories: only with --masks (an instance-id PNG)")
     images = find_images(args.inputs)
