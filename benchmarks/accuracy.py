@@ -189,6 +189,11 @@ def score(pipe: MonoDiff9DPipeline, loader, *, steps=None, hypotheses=None, seed
     return out
 
 
+def git_commit() -> str:
+    r = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    return r.stdout.strip() or "unknown"
+
+
 def run_one(name: str, seed: int, work: Path, steps: int | None) -> dict:
     cfg = train_config(name, seed, work, steps)
     t0 = time.perf_counter()
@@ -202,6 +207,7 @@ def run_one(name: str, seed: int, work: Path, steps: int | None) -> dict:
         "config": config_key(cfg),
         "weights": str(weights),
         "train_seconds": round(train_s, 1),
+        "git_commit": git_commit(),
         "final_loss": float(np.mean([s.loss for s in logs[-20:]])),
         "variants": {},
     }
