@@ -1,4 +1,5 @@
-"""The generator's parameters (a frozen dataclass, validated on construction)."""
+"""The generator's parameters (a frozen dataclass, validated on construction: every field's type
+against its annotation with :func:`monodiff9d.config_check.check_types`, then the ranges)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from monodiff9d.config_check import check_types, show
 from monodiff9d.geometry.camera import CAMERA25, Intrinsics
 
 SPLITS: tuple[str, ...] = ("train", "val")
@@ -19,6 +21,16 @@ DEFAULT_SCALE_RANGES: dict[str, tuple[float, float]] = {
     "can": (0.12, 0.24),
     "laptop": (0.38, 0.6),
     "mug": (0.12, 0.2),
+}
+
+
+# What a field should be, where the checker's own words ("a list of 2 numbers") fit a config file, not Python.
+_EXPECTED = {
+    "intrinsics": "a monodiff9d.geometry.camera.Intrinsics",
+    "objects": "a (min, max) tuple of 2 integers",
+    "camera_distance_m": "a (min, max) tuple of 2 numbers",
+    "camera_elevation_deg": "a (min, max) tuple of 2 numbers",
+    "scale_ranges": "a mapping of category name -> (min, max) tuple of 2 numbers",
 }
 
 
@@ -62,13 +74,27 @@ class SynthConfig:
     png_compress_level: int = 3
 
     def __post_init__(self) -> None:
+        # Lists (as dataset.json writes them) become tuples; every field is then checked against its annotation.
+        for name in ("objects", "camera_distance_m", "camera_elevation_deg"):
+            if isinstance(getattr(self, name), list):
+                object.__setattr__(self, name, tuple(getattr(self, name)))
+        if isinstance(self.scale_ranges, dict) and any(isinstance(v, list) for v in self.scale_ranges.values()):
+            ranges = {k: tuple(v) if isinstance(v, list) else v for k, v in self.scale_ranges.items()}
+            object.__setattr__(self, "scale_ranges", ranges)
+        check_types(self, "", _EXPECTED)
+        check_types(self.intrinsics, "intrinsics.")
+        for k, v in self.scale_ranges.items():  # the checker looks at a mapping, not at its items
+            if not (isinstance(k, str) and isinstance(v, tuple) and len(v) == 2):
+                raise ValueError(f"scale_ranges: expected {_EXPECTED['scale_ranges']}, got {k!r}: {show(v)}")
+            if any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
+                raise ValueError(f"scale_ranges[{k!r}]: expected a (min, max) tuple of 2 numbers, got {show(v)}")
         if self.split not in SPLITS:
             raise ValueError(f"split: expected one of {SPLITS}, got {self.split!r}")
-        if not (isinstance(self.seed, int) and self.seed >= 0):
+        if self.seed < 0:
             raise ValueError(f"seed: expected a non-negative integer, got {self.seed!r}")
-        if not (isinstance(self.scenes, int) and 1 <= self.scenes <= 99999):
+        if not 1 <= self.scenes <= 99999:
             raise ValueError(f"scenes: expected an integer in 1..99999, got {self.scenes!r}")
-        if not (isinstance(self.frames_per_scene, int) and 1 <= self.frames_per_scene <= 9999):
+        if not 1 <= self.frames_per_scene <= 9999:
             raise ValueError(f"frames_per_scene: expected an integer in 1..9999, got {self.frames_per_scene!r}")
         lo, hi = self.objects
         if not (1 <= lo <= hi <= 254):
@@ -80,8 +106,15 @@ class SynthConfig:
         missing = set(DEFAULT_SCALE_RANGES) - set(self.scale_ranges)
         if missing:
             raise ValueError(f"scale_ranges: missing categories {sorted(missing)}")
+        unknown = set(self.scale_ranges) - set(DEFAULT_SCALE_RANGES)
+        if unknown:
+            raise ValueError(
+                f"scale_ranges: unknown categories {sorted(unknown)} (expected {sorted(DEFAULT_SCALE_RANGES)})"
+            )
         for k, v in self.scale_ranges.items():
             _pair(f"scale_ranges[{k!r}]", v, 0.01, 5.0)
+        if self.handle_min_pixels < 0:
+            raise ValueError(f"handle_min_pixels: expected a non-negative integer, got {self.handle_min_pixels}")
         if self.model_points < 1:
             raise ValueError(f"model_points: expected a positive integer, got {self.model_points}")
         if not 0 <= self.png_compress_level <= 9:
