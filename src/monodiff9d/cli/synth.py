@@ -7,7 +7,11 @@ Registered in :mod:`monodiff9d.cli.main` through ``add_parser(subparsers)``; the
 from __future__ import annotations
 
 import argparse
+import contextlib
+import signal
 import sys
+import threading
+from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 from monodiff9d.cli._help import command_help
@@ -35,12 +39,21 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         **command_help(
             "Render procedural scenes of the six NOCS categories and write them in the NOCS/SPD "
             "layout (CAMERA/<split>/<scene>/<frame>_*.png|txt|pkl, lists, obj_models, dataset.json). "
-            "Deterministic for a seed; rerunning skips complete frames.",
+            "Deterministic for a seed. Each frame gets a record of its files' sizes and sha256 "
+            "(<frame>_files.json, written last); rerunning the same command verifies every frame against it and "
+            "re-renders the frames that fail or have none. A split never shrinks: --scenes below what the split "
+            "holds keeps (and completes) all of its scenes; use a new --out for a smaller split. Ctrl-C (SIGINT) or "
+            "SIGTERM stops at once, leaves only complete frames and exits 130 (143); rerun to resume.",
             "monodiff9d synth --out data/ --scenes 10 --frames 10 --workers 2",
         ),
     )
     p.add_argument("--out", required=True, help="output folder (created if missing)")
-    p.add_argument("--scenes", type=int, default=10, help="scene folders to generate (default 10)")
+    p.add_argument(
+        "--scenes",
+        type=int,
+        default=10,
+        help="scene folders to generate (default 10); fewer than the split already holds do not shrink it",
+    )
     p.add_argument("--frames", type=int, default=10, help="frames (camera views) per scene (default 10)")
     p.add_argument("--split", choices=("train", "val"), default="train")
     p.add_argument("--seed", type=int, default=0)
@@ -60,11 +73,53 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run ``synth``; returns the exit status (0 ok, 2 bad parameters or folder, 1 rendering failed)."""
-    from tqdm import tqdm
+    """Run ``synth``; returns the exit status (0 ok, 2 bad parameters or folder, 1 rendering failed,
+    130 interrupted by SIGINT, 143 by SIGTERM)."""
+    try:
+        return _run(args)
+    except KeyboardInterrupt:  # before any worker started (while importing, say): nothing half written
+        _forget_unhandled_interrupt()
+        print("interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
 
-    from monodiff9d.data.synthetic import SynthConfig, generate
-    from monodiff9d.geometry.camera import CAMERA25
+
+def _forget_unhandled_interrupt() -> None:
+    """CPython (3.11 ``run_eval_code_obj``) sets a flag when a KeyboardInterrupt leaves an ``exec`` of a
+    string (dataclasses and namedtuples are made that way while modules import) and, if the flag is
+    still set at exit, kills itself with SIGINT instead of exiting with our status. The next such
+    ``exec`` clears it; this is one."""
+    exec("pass")
+
+
+@contextlib.contextmanager
+def _sigint_kept() -> Iterator[None]:
+    """Raise KeyboardInterrupt after the body if a SIGINT came during it, even if the body swallowed it:
+    trimesh's import catches BaseException around its optional imports, so a Ctrl-C in the first second
+    (while the library loads) was lost and the run went on."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    seen: list[int] = []
+
+    def note(signum: int, frame: object) -> None:
+        seen.append(signum)
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGINT, note)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+    if seen:
+        raise KeyboardInterrupt
+
+
+def _run(args: argparse.Namespace) -> int:
+    with _sigint_kept():
+        from tqdm import tqdm
+
+        from monodiff9d.data.synthetic import Interrupted, SynthConfig, existing_scenes, generate
+        from monodiff9d.geometry.camera import CAMERA25
 
     try:
         config = SynthConfig(
@@ -75,10 +130,17 @@ def run(args: argparse.Namespace) -> int:
             intrinsics=CAMERA25 if args.intrinsics is None else args.intrinsics,
             objects=(args.min_objects, args.max_objects),
         )
+        held = existing_scenes(args.out, config.split)
     except ValueError as e:
         print(f"monodiff9d synth: error: {e}", file=sys.stderr)
         return 2
-    total = config.scenes * config.frames_per_scene
+    if held > config.scenes:
+        print(
+            f"monodiff9d synth: the {config.split} split holds {held} scenes; --scenes {config.scenes} does not "
+            f"shrink it ({held} kept; use a new --out for a smaller split)",
+            file=sys.stderr,
+        )
+    total = max(held, config.scenes) * config.frames_per_scene
     with tqdm(total=total, unit="frame", desc=f"synth {config.split}", disable=args.no_progress) as bar:
         try:
             summary = generate(args.out, config, workers=args.workers, on_progress=bar.update)
@@ -86,9 +148,19 @@ def run(args: argparse.Namespace) -> int:
             bar.close()
             print(f"monodiff9d synth: error: {e}", file=sys.stderr)
             return 1 if isinstance(e, RuntimeError) else 2
+        except Interrupted as e:
+            _forget_unhandled_interrupt()
+            bar.close()
+            print(
+                f"interrupted; {e.frames_complete} of {e.frames_total} frames complete, "
+                "rerun the same command to resume",
+                file=sys.stderr,
+            )
+            return e.exit_status
+    kept = summary.frames - summary.frames_written
     print(
         f"{summary.out_dir}: {summary.split}: {summary.frames} frames ({summary.frames_written} written, "
-        f"{summary.frames - summary.frames_written} already complete), {summary.frames_listed} listed; "
+        f"{summary.frames_repaired} of them repaired; {kept} verified complete), {summary.frames_listed} listed; "
         "instances " + ", ".join(f"{k} {v}" for k, v in summary.instances.items())
     )
     return 0

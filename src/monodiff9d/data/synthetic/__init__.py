@@ -5,19 +5,22 @@ random streams and the output layout, :mod:`~monodiff9d.data.synthetic.writer` f
 """
 
 from monodiff9d.data.synthetic.config import GENERATOR_VERSION, SPLITS, SynthConfig
-from monodiff9d.data.synthetic.generate import Summary, generate, generate_scene
+from monodiff9d.data.synthetic.generate import Interrupted, Summary, existing_scenes, generate, generate_scene
 from monodiff9d.data.synthetic.meshes import CATEGORY_NAMES, ObjectModel, make_object
-from monodiff9d.data.synthetic.writer import coord_png_to_nocs
+from monodiff9d.data.synthetic.writer import coord_png_to_nocs, verify_frame
 
 __all__ = [
     "CATEGORY_NAMES",
     "GENERATOR_VERSION",
     "SPLITS",
+    "Interrupted",
     "ObjectModel",
     "Summary",
     "SynthConfig",
     "coord_png_to_nocs",
+    "existing_scenes",
     "generate",
     "generate_scene",
     "make_object",
+    "verify_frame",
 ]
