@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import signal
 import sys
 import threading
@@ -130,6 +131,10 @@ def _run(args: argparse.Namespace) -> int:
             intrinsics=CAMERA25 if args.intrinsics is None else args.intrinsics,
             objects=(args.min_objects, args.max_objects),
         )
+        if args.workers < 1:
+            raise ValueError(f"--workers: expected a positive integer, got {args.workers}")
+        if os.path.exists(args.out) and not os.path.isdir(args.out):
+            raise ValueError(f"--out {args.out}: exists and is not a folder")
         held = existing_scenes(args.out, config.split)
     except ValueError as e:
         print(f"monodiff9d synth: error: {e}", file=sys.stderr)
