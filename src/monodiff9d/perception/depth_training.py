@@ -19,7 +19,10 @@
   float rounding of a different thread count);
 * output in ``out_dir``: ``checkpoints/step_XXXXXXXX.pt`` and ``checkpoints/last.pt`` (resumable, written
   atomically, with the config and the provenance), ``depth_net.pt`` (the weights, what the estimator loads) at the
-  end, ``train_log.csv`` and ``val_log.csv``.
+  end, ``train_log.csv`` and ``val_log.csv``;
+* interruption: :meth:`DepthTrainer.fit` polls a :class:`~monodiff9d.training.interrupt.StopRequest` (the CLI's
+  SIGINT / SIGTERM handler) at the end of each step; once set, it checkpoints that step and raises
+  :class:`~monodiff9d.training.interrupt.TrainingInterrupted`, and ``--resume`` continues the same run.
 
 :func:`evaluate_depth` scores any :class:`~monodiff9d.perception.DepthEstimator` on frames with a sensor depth:
 AbsRel and RMSE over the valid pixels, and the mean absolute error of the object pixels (under the ground-truth
@@ -58,6 +61,7 @@ from monodiff9d.perception.depth_trained import (
     net_input_rgb,
     save_depth_weights,
 )
+from monodiff9d.training.interrupt import StopRequest, TrainingInterrupted
 
 __all__ = [
     "DepthFrameSet",
@@ -598,10 +602,14 @@ class DepthTrainer:
         return evaluate_depth(self.estimator(), self.val_frames)
 
     # --- loop ------------------------------------------------------------------------------------
-    def fit(self, on_data_progress: Callable[[int], Any] | None = None) -> list[DepthStepLog]:
+    def fit(
+        self, on_data_progress: Callable[[int], Any] | None = None, stop: StopRequest | None = None
+    ) -> list[DepthStepLog]:
         """Train until ``max_steps``; checkpoints, logs and ``depth_net.pt`` in ``out_dir``; returns the step logs.
 
-        ``on_data_progress(n)`` is called while the frames are read (the CLI's progress bar)."""
+        ``on_data_progress(n)`` is called while the frames are read (the CLI's progress bar). ``stop`` is polled
+        at the end of each step: once set, the step is checkpointed and
+        :class:`~monodiff9d.training.interrupt.TrainingInterrupted` raised."""
         cfg = self.cfg
         self.out_dir.mkdir(parents=True, exist_ok=True)
         data = self.data(on_data_progress)
@@ -626,7 +634,8 @@ class DepthTrainer:
                     bar.set_postfix(loss=f"{loss:.4f}", lr=f"{self.last_lr:.2e}", img_s=f"{rate:.1f}")
                 if self.step % cfg.log_every == 0 or self.step == cfg.max_steps:
                     log.write([self.step, f"{loss:.6f}", f"{self.last_lr:.6e}", f"{rate:.2f}"])
-                if self.step % cfg.ckpt_every == 0 or self.step == cfg.max_steps:
+                saved = self.step % cfg.ckpt_every == 0 or self.step == cfg.max_steps
+                if saved:
                     self.save()
                 if cfg.val_every and (self.step % cfg.val_every == 0 or self.step == cfg.max_steps):
                     m = self.evaluate()
@@ -634,6 +643,11 @@ class DepthTrainer:
                         if val_log is None:
                             val_log = _CsvLog(self.out_dir / "val_log.csv", ["step", *_VAL_FIELDS], self.step)
                         val_log.write([self.step, *(_fmt(getattr(m, k)) for k in _VAL_FIELDS)])
+                if stop is not None and stop.signum is not None and self.step < cfg.max_steps:
+                    path = self.out_dir / "checkpoints" / f"step_{self.step:08d}.pt"
+                    if not saved:
+                        path = self.save()
+                    raise TrainingInterrupted(self.step, path, stop.signum)
             self.export()
         finally:
             if bar is not None:

@@ -49,6 +49,7 @@ from monodiff9d.perception.segment_trained import (
     predict_instances,
     save_segmenter_weights,
 )
+from monodiff9d.training.interrupt import StopRequest, TrainingInterrupted, ignore_sigint_in_worker
 
 __all__ = [
     "SegmentationDataset",
@@ -520,7 +521,12 @@ class SegmenterTrainer:
             # its own generator: a loader drawing its worker seed from the global RNG would shift the
             # RPN / RoI samplers' draws between a resumed run and an uninterrupted one
             generator=torch.Generator().manual_seed(self.cfg.seed),
-            **({"prefetch_factor": 2, "persistent_workers": False} if nw > 0 else {}),
+            # a Ctrl-C reaches the workers too; the main process stops at a step boundary and shuts them down
+            **(
+                {"prefetch_factor": 2, "persistent_workers": False, "worker_init_fn": ignore_sigint_in_worker}
+                if nw > 0
+                else {}
+            ),
         )
 
     def val_frames(self) -> list[FrameRef]:
@@ -549,8 +555,12 @@ class SegmenterTrainer:
         return evaluate_segmenter(segment, frames, model_extents=extents, recall_score_threshold=recall_score_threshold)
 
     # --- loop -------------------------------------------------------------------------------------
-    def fit(self) -> list[SegmenterStepLog]:
-        """Train until ``max_steps``; ``train_log.csv`` (and ``val_log.csv``) in ``out_dir``; returns the step logs."""
+    def fit(self, stop: StopRequest | None = None) -> list[SegmenterStepLog]:
+        """Train until ``max_steps``; ``train_log.csv`` (and ``val_log.csv``) in ``out_dir``; returns the step logs.
+
+        ``stop`` (the CLI's SIGINT / SIGTERM handler, :func:`~monodiff9d.training.interrupt.stop_on_signals`) is
+        polled at the end of each step: once set, the step is checkpointed and
+        :class:`~monodiff9d.training.interrupt.TrainingInterrupted` raised; ``--resume`` continues the same run."""
         cfg = self.cfg
         self.out_dir.mkdir(parents=True, exist_ok=True)
         log = _CsvLog(self.out_dir / "train_log.csv", ["step", "loss", *LOSS_KEYS, "lr", "seconds"], self.step)
@@ -575,7 +585,8 @@ class SegmenterTrainer:
                 if self.step % cfg.log_every == 0 or self.step == cfg.max_steps:
                     row = [self.step, f"{loss:.6f}", *(f"{losses.get(k, 0.0):.6f}" for k in LOSS_KEYS)]
                     log.write([*row, f"{lr:.6e}", f"{logs[-1].seconds:.3f}"])
-                if self.step % cfg.ckpt_every == 0 or self.step == cfg.max_steps:
+                saved = self.step % cfg.ckpt_every == 0 or self.step == cfg.max_steps
+                if saved:
                     self.save()
                 at_val = cfg.val_every is not None and self.step % cfg.val_every == 0
                 if has_val and (at_val or self.step == cfg.max_steps):
@@ -586,6 +597,11 @@ class SegmenterTrainer:
                         )
                     val_log.write([self.step, f"{result.ap50:.6f}", f"{result.recall50:.6f}", result.images])
                     t0 = time.perf_counter()
+                if stop is not None and stop.signum is not None and self.step < cfg.max_steps:
+                    path = self.out_dir / "checkpoints" / f"step_{self.step:08d}.pt"
+                    if not saved:
+                        path = self.save()
+                    raise TrainingInterrupted(self.step, path, stop.signum)
         finally:
             if bar is not None:
                 bar.close()

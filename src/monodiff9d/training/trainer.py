@@ -9,6 +9,19 @@ Reproducibility: the data draws are a pure function of (seed, step, rank) (see
 :mod:`monodiff9d.training.sampler`); the diffusion noise and timesteps come from a dedicated
 ``torch.Generator`` whose state is checkpointed with everything else, so ``--resume`` continues the
 exact loss curve of an uninterrupted run.
+
+Interruption (SIGINT / SIGTERM, see :mod:`monodiff9d.training.interrupt`): :meth:`Trainer.fit` takes a
+:class:`~monodiff9d.training.interrupt.StopRequest` (the CLI's :func:`~monodiff9d.training.interrupt.stop_on_signals`)
+and polls it at the end of every step; when set, it writes the checkpoint of that step (if the step
+is not a checkpoint step already) and raises :class:`~monodiff9d.training.interrupt.TrainingInterrupted`;
+``--resume`` from it continues the exact run. Under DDP the ranks agree on the step: each end-of-step
+poll is an all-reduce (MAX) of the ranks' requests, which replaces the barrier that ended each step,
+so a signal that reaches one rank only, or the ranks at different moments (torchrun forwards a
+signal to every worker), stops every rank after the same step with no extra collective; the
+checkpoint is gathered and written as usual (collective, rank 0 writes) and a barrier follows, so no
+rank exits (and makes torchrun stop the others) before rank 0 has written it. A second signal stops
+a process at once (no checkpoint; the last complete one stays): under DDP the other ranks then fail
+in their next collective or are stopped by torchrun.
 """
 
 from __future__ import annotations
@@ -62,9 +75,16 @@ from monodiff9d.training.checkpoint import (
 )
 from monodiff9d.training.config import DataConfig, TrainConfig
 from monodiff9d.training.distributed import DistInfo, all_reduce_mean, barrier, cleanup, init_distributed
+from monodiff9d.training.interrupt import StopRequest, TrainingInterrupted, ignore_sigint_in_worker
 from monodiff9d.training.sampler import StepBatchSampler
 from monodiff9d.training.schedule import make_lr_scheduler
 from monodiff9d.training.validate import validate
+
+
+def _worker_init(worker_id: int) -> None:
+    """The loaders' worker seeding, and SIGINT left to the main process (it stops at a step boundary)."""
+    worker_init_fn(worker_id)
+    ignore_sigint_in_worker(worker_id)
 
 
 class TrainingForward(nn.Module):
@@ -343,7 +363,7 @@ class Trainer:
         base = MixedBatchSampler([len(s) for s in sources], sizes, self.cfg.data.batches_per_epoch, self.cfg.seed)
         sampler = StepBatchSampler(base, self.step, self.cfg.max_steps, self.info.rank, self.info.world_size)
         nw = self.cfg.data.num_workers
-        extra: dict[str, Any] = {"worker_init_fn": worker_init_fn, "prefetch_factor": 4} if nw > 0 else {}
+        extra: dict[str, Any] = {"worker_init_fn": _worker_init, "prefetch_factor": 4} if nw > 0 else {}
         return torch.utils.data.DataLoader(
             MixedDataset(sources),
             batch_sampler=sampler,
@@ -364,9 +384,25 @@ class Trainer:
         result, _ = validate(self.net, self.cfg.diffusion, loader, gen, self.device)
         return result
 
-    def fit(self) -> list[StepLog]:
+    def _agreed_stop(self, stop: StopRequest | None) -> int | None:
+        """The signal every rank stops on after this step (None: go on). Under DDP an all-reduce of the
+        ranks' requests (SIGTERM wins over SIGINT), which also serves as the end-of-step barrier."""
+        mine = stop.signum if stop is not None and stop.signum is not None else 0
+        if not self.info.enabled:
+            return mine or None
+        t = torch.tensor([mine], dtype=torch.int64, device=self.device)
+        torch.distributed.all_reduce(t, op=torch.distributed.ReduceOp.MAX)
+        return int(t.item()) or None
+
+    def fit(self, stop: StopRequest | None = None) -> list[StepLog]:
         """Train until ``max_steps``; logs (rank 0) to ``out_dir/train_log.csv``, ``val_log.csv``
-        and TensorBoard; returns this process's step logs."""
+        and TensorBoard; returns this process's step logs.
+
+        Args:
+            stop: polled at the end of each step; once set (by a signal, see
+                :func:`~monodiff9d.training.interrupt.stop_on_signals`), the step is checkpointed and
+                :class:`~monodiff9d.training.interrupt.TrainingInterrupted` raised (see the module docstring).
+        """
         cfg = self.cfg
         main = self.info.is_main
         if main:
@@ -402,7 +438,8 @@ class Trainer:
                         writer.add_scalar("train/lr", lr, self.step)
                         writer.add_scalar("train/samples_per_s", rate, self.step)
                     t_last, n_last = time.perf_counter(), 0
-                if self.step % cfg.ckpt_every == 0 or self.step == cfg.max_steps:
+                saved = self.step % cfg.ckpt_every == 0 or self.step == cfg.max_steps
+                if saved:
                     self.save()
                 if cfg.val_every and (self.step % cfg.val_every == 0 or self.step == cfg.max_steps) and main:
                     result = self.evaluate()
@@ -414,7 +451,14 @@ class Trainer:
                         if writer:
                             for k, v in head.items():
                                 writer.add_scalar(f"val/{k}", v, self.step)
-                barrier(self.info)
+                signum = self._agreed_stop(stop)
+                if signum is not None and self.step < cfg.max_steps:
+                    if not saved:
+                        self.save()
+                    barrier(self.info)  # rank 0 has written the checkpoint before any rank leaves
+                    raise TrainingInterrupted(
+                        self.step, self.out_dir / "checkpoints" / f"step_{self.step:08d}.pt", signum
+                    )
             if main and self.step >= cfg.max_steps:
                 self.export()
         finally:
