@@ -1,14 +1,36 @@
-"""``monodiff9d train --config CONFIG [--resume [CKPT]] [--set KEY=VALUE ...]``.
+"""``monodiff9d train --config CONFIG [--resume [CKPT] | --force] [--set KEY=VALUE ...]``.
 
 Multi-GPU / multi-node: ``torchrun --nproc_per_node N -m monodiff9d.cli.main train --config C``.
+
+What every training command (``train``, ``train-depth``, ``train-segmenter``) shares, here:
+
+* the output folder (the config's ``out_dir``) follows :mod:`monodiff9d.outputs`' rule: a folder that
+  is not empty is refused unless ``--resume`` (continue its run; the folder is accepted and marked) or
+  ``--force`` (start over: the folder is emptied, only if a monodiff9d command wrote it); both together
+  are refused. Under torchrun rank 0 alone applies the rule, and the other ranks wait for its outcome
+  (a broadcast) before they go on, so none starts while the folder is being emptied and all stop on a
+  refusal;
+* Ctrl-C (SIGINT) or SIGTERM stops the run at the end of the current step with a checkpoint of that
+  step (:mod:`monodiff9d.training.interrupt`); the command prints one line naming the step, the
+  checkpoint and the command that resumes it, and exits with 130 (SIGINT) or 143 (SIGTERM).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import shlex
+import sys
 from pathlib import Path
+from typing import Any
 
 from monodiff9d.cli._help import command_help
+
+
+class _Override(tuple):
+    """``(key, value)`` of one ``--set KEY=VALUE``; ``.text`` is the argument as given (for the resume hint)."""
+
+    text: str
 
 
 def _override(text: str) -> tuple[str, object]:
@@ -17,19 +39,28 @@ def _override(text: str) -> tuple[str, object]:
     if "=" not in text:
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE (e.g. optim.lr_max=1e-3), got {text!r}")
     key, value = text.split("=", 1)
-    return key.strip(), yaml.safe_load(value)
+    o = _Override((key.strip(), yaml.safe_load(value)))
+    o.text = text
+    return o
 
 
 def add_training_arguments(p: argparse.ArgumentParser, config_help: str, example: str) -> None:
-    """``--config``, ``--resume [CKPT]``, ``--set KEY=VALUE`` and ``--no-progress``: the options every
-    training command (``train``, ``train-depth``, ``train-segmenter``) shares."""
+    """``--config``, ``--resume [CKPT]`` or ``--force``, ``--set KEY=VALUE`` and ``--no-progress``: the options
+    every training command (``train``, ``train-depth``, ``train-segmenter``) shares."""
     p.add_argument("--config", required=True, help=config_help)
-    p.add_argument(
+    start = p.add_mutually_exclusive_group()
+    start.add_argument(
         "--resume",
         nargs="?",
         const="last",
         metavar="CKPT",
-        help="continue from a training checkpoint (default: OUT/checkpoints/last.pt)",
+        help="continue a run from a training checkpoint (default: OUT/checkpoints/last.pt); OUT is kept as it is",
+    )
+    start.add_argument(
+        "--force",
+        action="store_true",
+        help="start over: remove what an earlier run left in OUT (only from a folder a monodiff9d command wrote); "
+        "without --resume or --force a non-empty OUT is refused",
     )
     p.add_argument(
         "--set",
@@ -50,13 +81,98 @@ def resume_path(resume: str | None, out_dir: str) -> Path | None:
     return Path(out_dir) / "checkpoints" / "last.pt" if resume == "last" else Path(resume)
 
 
+def _refuse_non_empty(out_dir: Path) -> None:
+    if out_dir.is_dir() and any(out_dir.iterdir()):
+        names = sorted(p.name for p in out_dir.iterdir())
+        shown = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
+        raise FileExistsError(
+            f"out_dir {out_dir}: exists and is not empty ({shown}); use --resume to continue its run, "
+            "or --force to start over (or set another out_dir)"
+        )
+
+
+_BROADCAST_ERRORS = {e.__name__: e for e in (FileExistsError, NotADirectoryError, PermissionError, OSError)}
+
+
+def claim_training_output(
+    out_dir: str | os.PathLike[str], *, resume: bool, force: bool, command: str, info: Any = None
+) -> None:
+    """The output-folder rule for a training run that starts (see the module docstring).
+
+    A fresh run (``resume`` False) gets an empty, marked ``out_dir`` (``force``: an earlier monodiff9d
+    output is emptied first) or a ``FileExistsError`` naming it; a resumed run is not checked (call
+    :func:`mark_training_output` once its checkpoint has loaded). ``info`` (a
+    :class:`~monodiff9d.training.distributed.DistInfo`): under DDP only rank 0 touches the folder and
+    every rank raises rank 0's error; the broadcast also keeps the other ranks from going on before the
+    folder is ready.
+    """
+    from monodiff9d.outputs import claim_output_dir
+
+    main = info is None or info.is_main
+    error: OSError | None = None
+    if main and not resume:
+        try:
+            if not force:
+                _refuse_non_empty(Path(out_dir))
+            claim_output_dir(out_dir, force=force, command=command, flag="out_dir")
+        except OSError as e:
+            error = e
+    if info is not None and info.enabled:
+        import torch.distributed as dist
+
+        box = [None if error is None else (type(error).__name__, str(error))]
+        dist.broadcast_object_list(box, src=0)
+        if box[0] is not None and not main:
+            name, message = box[0]
+            error = _BROADCAST_ERRORS.get(name, OSError)(message)
+    if error is not None:
+        if info is not None and info.enabled:
+            from monodiff9d.training.distributed import cleanup
+
+            cleanup(info)
+        raise error
+
+
+def mark_training_output(out_dir: str | os.PathLike[str], command: str, info: Any = None) -> None:
+    """Mark ``out_dir`` as a monodiff9d output for a resumed run (rank 0 only; created if missing)."""
+    from monodiff9d.outputs import mark_output_dir
+
+    if info is None or info.is_main:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        mark_output_dir(out_dir, command)
+
+
+def resume_command(command: str, args: argparse.Namespace) -> str:
+    """The command line that resumes an interrupted run: this one's config and ``--set`` options, with ``--resume``."""
+    sets = [a for o in args.overrides for a in ("--set", getattr(o, "text", f"{o[0]}={o[1]}"))]
+    tail = shlex.join([command, "--config", args.config, "--resume", *sets])
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        return f"torchrun <the same torchrun options> -m monodiff9d.cli.main {tail}"
+    return f"monodiff9d {tail}"
+
+
+def report_interrupt(command: str, e: Any, args: argparse.Namespace) -> int:
+    """Print the one line an interrupted training run ends with (to stderr); returns the exit code."""
+    from monodiff9d.training.interrupt import signal_name
+
+    print(
+        f"monodiff9d {command}: stopped by {signal_name(e.signum)} after step {e.step}; checkpoint "
+        f"{e.checkpoint}; resume with: {resume_command(command, args)}",
+        file=sys.stderr,
+        flush=True,
+    )
+    return e.exit_code
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "train",
         help="train a MonoDiff9D model from a YAML config",
         **command_help(
             "Train with the DDPM objective (Adam, cyclic LR). Logs to OUT/train_log.csv, val_log.csv and "
-            "TensorBoard; checkpoints to OUT/checkpoints/. Run under torchrun for DistributedDataParallel.",
+            "TensorBoard; checkpoints to OUT/checkpoints/. Run under torchrun for DistributedDataParallel. Ctrl-C "
+            "(or SIGTERM) stops at the end of the current step with a checkpoint of it; --resume continues the "
+            "same run.",
             "monodiff9d train --config configs/compact.yaml --set optim.lr_max=1e-3",
             "torchrun --nproc_per_node 4 -m monodiff9d.cli.main train --config configs/paper.yaml --resume",
         ),
@@ -69,19 +185,30 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from monodiff9d.training.config import load_config
+    from monodiff9d.training.distributed import init_distributed
+    from monodiff9d.training.interrupt import TrainingInterrupted, stop_on_signals
     from monodiff9d.training.trainer import Trainer
 
     cfg = load_config(args.config, dict(args.overrides))
     resume = resume_path(args.resume, cfg.out_dir)
+    info = init_distributed(cfg.device)
+    claim_training_output(cfg.out_dir, resume=resume is not None, force=args.force, command="train", info=info)
     progress = None if args.no_progress else (lambda total, initial: tqdm(total=total, initial=initial, unit="step"))
-    trainer = Trainer(cfg, resume=resume, progress=progress)
+    trainer = Trainer(cfg, resume=resume, progress=progress, info=info)
+    if resume is not None:
+        mark_training_output(cfg.out_dir, "train", info)
     if trainer.info.is_main:
         n = sum(p.numel() for p in trainer.net.parameters())
         print(
             f"training {n:,} parameters on {trainer.device} x{trainer.info.world_size} from step {trainer.step} "
-            f"to {cfg.max_steps}; output in {cfg.out_dir}"
+            f"to {cfg.max_steps}; output in {cfg.out_dir}",
+            flush=True,
         )
-    logs = trainer.fit()
+    try:
+        with stop_on_signals() as stop:
+            logs = trainer.fit(stop=stop)
+    except TrainingInterrupted as e:
+        return report_interrupt("train", e, args) if trainer.info.is_main else e.exit_code
     if trainer.info.is_main and logs:
         print(f"done: step {logs[-1].step}, loss {logs[-1].loss:.4f}; checkpoints in {cfg.out_dir}/checkpoints")
     return 0
