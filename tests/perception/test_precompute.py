@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 from types import MappingProxyType
 
 import numpy as np
@@ -223,3 +229,70 @@ def test_cli_rejects_bad_roots_splits_and_shards(tmp_path, capsys):
         with pytest.raises(SystemExit) as e:
             main(["depth", "precompute", str(tmp_path), "--estimator", "simulated-lvm", flag, value])
         assert e.value.code == 2 and message in capsys.readouterr().err
+
+
+# A child process running the CLI with a slow writer: each file stays half-written (not yet renamed) for a while,
+# so a signal lands mid-frame, as it would during a real estimator's forward pass or write.
+SLOW_CLI = """
+import sys, time
+import numpy as np
+import monodiff9d.perception.precompute as P
+from monodiff9d.data.io import atomic_open
+
+def slow_write(path, depth):
+    with atomic_open(path) as f:
+        np.save(f, np.ascontiguousarray(depth, dtype=np.float32), allow_pickle=False)
+        f.flush()
+        time.sleep(0.5)
+
+P._write_depth = slow_write
+from monodiff9d.cli.main import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_stops_the_cli_promptly_with_no_partial_file(root, sig, capsys):
+    src = Path(__file__).resolve().parents[2] / "src"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(src), os.environ.get("PYTHONPATH")) if p)}
+    argv = ["depth", "precompute", str(root), "--estimator", "simulated-lvm", "--no-progress"]
+    proc = subprocess.Popen(
+        [sys.executable, "-c", SLOW_CLI, *argv],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+        start_new_session=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        while not outputs(root):
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.005)
+        t0 = time.monotonic()
+        os.killpg(proc.pid, sig)  # what a terminal's Ctrl-C (or a scheduler's SIGTERM) does
+        _, err = proc.communicate(timeout=60)
+        seconds = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 128 + sig, err
+    name = signal.Signals(sig).name
+    assert f"monodiff9d depth precompute: stopped by {name}; the complete files are kept" in err
+    assert seconds < 30  # the current frame's write is dropped at once; then the interpreter exits
+    done = outputs(root)
+    assert 1 <= len(done) < 4 and not leftovers(root)
+    assert all(output_complete(root / p, "full") for p in done)
+    # the next run does the rest; --force (or the old --overwrite) redoes every frame
+    assert main(argv) == 0 and f"{4 - len(done)} done, {len(done)} skipped" in capsys.readouterr().out
+    assert len(outputs(root)) == 4
+    assert main([*argv, "--force"]) == 0 and "4 done, 0 skipped" in capsys.readouterr().out
+    assert main([*argv, "--overwrite"]) == 0 and "4 done, 0 skipped" in capsys.readouterr().out
+
+
+def test_force_is_the_documented_flag_and_overwrite_a_hidden_alias(capsys):
+    with pytest.raises(SystemExit):
+        main(["depth", "precompute", "--help"])
+    help_text = capsys.readouterr().out
+    assert "--force" in help_text and "--overwrite" not in help_text

@@ -1,9 +1,14 @@
 """``monodiff9d depth precompute ROOT --estimator NAME``: write a depth backend's maps next to every image.
 
 Registered in :mod:`monodiff9d.cli.main` through ``add_parser(subparsers)``; the handler is
-``run(args) -> int`` (0: every frame done or already complete, 1: some frames failed, 2: bad arguments).
-The work is :func:`monodiff9d.perception.precompute.precompute`; this module adds the progress bar and
-prints the summary.
+``run(args) -> int`` (0: every frame done or already complete, 1: some frames failed, 2: bad arguments,
+130 / 143: stopped by SIGINT / SIGTERM). The work is :func:`monodiff9d.perception.precompute.precompute`; this
+module adds the progress bar and prints the summary.
+
+``precompute`` resumes by design (the output-folder rule's exception, :mod:`monodiff9d.outputs`): it writes next
+to the dataset's images, skips the frames whose file is complete, and ``--force`` (formerly ``--overwrite``, still
+accepted) redoes them. Ctrl-C or SIGTERM stops it where it is: the file being written is dropped (every file is
+written atomically), the complete ones stay, and the command prints one line saying so and exits 130 / 143.
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 
 from monodiff9d.cli._help import command_help, key_value
 from monodiff9d.constants import DATA_ENV
@@ -62,7 +68,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
             "Run a registered depth backend (an image-only estimator such as dinov2-dpt, or "
             "simulated-lvm, the sensor depth corrupted like a monocular estimate: a benchmark tool) on every "
             "frame of the given splits and write <frame>_<suffix> (float32 metres, .npy) next to each image, "
-            "the files 'data.depth: <suffix>' reads. Atomic, resumable (complete files are skipped), shardable "
+            "the files 'data.depth: <suffix>' reads. Atomic, resumable (complete files are skipped; --force redoes "
+            "them; Ctrl-C keeps the complete ones), shardable "
             "(--shard i/n, or RANK/WORLD_SIZE under torchrun). A JSON summary is written to --summary "
             "(default ROOT/<suffix stem>_precompute.json).",
             "monodiff9d depth precompute data/ --estimator dinov2-dpt --split Real/test --device cuda",
@@ -112,7 +119,10 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         metavar="B",
         help="images per call when the backend batches (default 1)",
     )
-    c.add_argument("--overwrite", action="store_true", help="redo frames whose file is already complete")
+    c.add_argument(
+        "--force", action="store_true", help="redo the frames whose file is already complete (default: skip them)"
+    )
+    c.add_argument("--overwrite", dest="force", action="store_true", help=argparse.SUPPRESS)  # the old name
     c.add_argument(
         "--verify",
         choices=("header", "full"),
@@ -133,6 +143,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from monodiff9d.perception.precompute import precompute
+    from monodiff9d.training.interrupt import Interrupted, raise_on_signals, signal_name
 
     if args.max_failures < 0:
         raise ValueError(f"--max-failures must be at least 0, got {args.max_failures}")
@@ -150,21 +161,33 @@ def run(args: argparse.Namespace) -> int:
         bar = tqdm(total=total, unit="img", desc=f"depth {args.estimator}", disable=args.no_progress)
 
     try:
-        summary = precompute(
-            args.root,
-            args.estimator,
-            splits=args.split,
-            options=options,
-            suffix=args.suffix,
-            shard=args.shard,
-            batch_size=args.batch_size,
-            overwrite=args.overwrite,
-            verify=args.verify,
-            max_failures=args.max_failures,
-            on_start=start,
-            on_progress=lambda n: bar.update(n) if bar is not None else None,
-            summary_path=args.summary,
+        with raise_on_signals():
+            summary = precompute(
+                args.root,
+                args.estimator,
+                splits=args.split,
+                options=options,
+                suffix=args.suffix,
+                shard=args.shard,
+                batch_size=args.batch_size,
+                overwrite=args.force,
+                verify=args.verify,
+                max_failures=args.max_failures,
+                on_start=start,
+                on_progress=lambda n: bar.update(n) if bar is not None else None,
+                summary_path=args.summary,
+            )
+    except Interrupted as e:
+        if bar is not None:
+            bar.close()
+            bar = None
+        print(
+            f"monodiff9d depth precompute: stopped by {signal_name(e.signum)}; the complete files are kept and "
+            "nothing half-written is left; run the same command again to do the rest",
+            file=sys.stderr,
+            flush=True,
         )
+        return e.exit_code
     finally:
         if bar is not None:
             bar.close()

@@ -7,11 +7,12 @@ dataset source such as ``simulated-lvm``) over the frames of NOCS-layout splits 
 (``data.depth: <suffix>``) reads.
 
 * Atomic: each file is written under a temporary name and renamed (:func:`monodiff9d.data.io.atomic_open`);
-  an interruption (Ctrl-C, an exception) leaves no half-written file. A process killed outright may leave a
-  hidden ``.<name>.*.tmp`` beside the image, never a wrong ``<name>``.
+  an interruption (Ctrl-C, an exception; SIGTERM too under the CLI, which turns it into the same exception)
+  leaves no half-written file. A process killed outright (SIGKILL) may leave a hidden ``.<name>.*.tmp``
+  beside the image, never a wrong ``<name>``.
 * Resumable: frames whose file exists and is a complete ``.npy`` of a 2-D numeric array are skipped
   (``verify="header"`` checks the header and the file size, ``"full"`` loads the array); anything else
-  (truncated, corrupt) is redone. ``overwrite=True`` redoes everything.
+  (truncated, corrupt) is redone. ``overwrite=True`` (the CLI's ``--force``) redoes everything.
 * Shardable: shard ``(i, n)`` takes frames ``i, i + n, ...`` of the list; under ``torchrun`` (``RANK`` and
   ``WORLD_SIZE`` set) each rank takes its share when no shard is given (:func:`env_shard`).
 * Batched: an image-only estimator with ``estimate_batch(images, intrinsics) -> depths`` (lists of
