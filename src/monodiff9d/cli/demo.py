@@ -148,7 +148,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"[demo] train: inputs unchanged, reusing {model}")
         times["train"] = 0.0
     else:
-        cmd = ["train", "--config", str(config), "--no-progress"] + [a for s in sets for a in ("--set", s)]
+        # --force: the inputs changed, so the earlier model in pose/ is replaced (the rule every command follows)
+        cmd = ["train", "--config", str(config), "--force", "--no-progress"] + [a for s in sets for a in ("--set", s)]
         times["train"] = _step("train", cmd, logs / "train.log")
         atomic_write_text(pose / "inputs.sha256", digest + "\n")
 
