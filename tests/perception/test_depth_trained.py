@@ -181,7 +181,7 @@ def test_bad_checkpoints_name_the_file(tmp_path, checkpoint):
         SyntheticTrainedDepth(tmp_path)
     truncated = tmp_path / "truncated.pt"
     truncated.write_bytes(checkpoint.read_bytes()[: checkpoint.stat().st_size // 2])
-    with pytest.raises(ValueError, match=rf"{truncated}: not a loadable checkpoint"):
+    with pytest.raises(ValueError, match=rf"{truncated}: not a checkpoint that loads safely \(RuntimeError"):
         SyntheticTrainedDepth(truncated)
     pose = tmp_path / "pose.pt"
     torch.save({"format": "monodiff9d-weights-v1", "model": {}, "config": {}}, pose)

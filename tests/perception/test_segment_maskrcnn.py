@@ -223,7 +223,7 @@ def test_bad_files_give_errors_naming_them(nocs_file, weights_dir, seg0):
     cut = weights_dir / "truncated.pth"
     with open(nocs_file, "rb") as f:
         cut.write_bytes(f.read(1 << 20))
-    with pytest.raises(ValueError, match=r"truncated\.pth: not a loadable checkpoint"):
+    with pytest.raises(ValueError, match=r"truncated\.pth: not a checkpoint that loads safely \(RuntimeError"):
         MaskRCNNSegmenter(cut)
     r18 = weights_dir / "resnet18.pth"
     torch.save(torchvision.models.resnet18(weights=None).state_dict(), r18)

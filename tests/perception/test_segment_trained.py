@@ -201,7 +201,7 @@ def test_checkpoint_errors_name_the_file(trained, tmp_path):
         perception.segmenter("synthetic-trained", checkpoint=missing)
     truncated = tmp_path / "truncated.pt"
     truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
-    with pytest.raises(ValueError, match=r"truncated\.pt: not a loadable checkpoint"):
+    with pytest.raises(ValueError, match=r"truncated\.pt: not a checkpoint that loads safely \(RuntimeError"):
         SyntheticTrainedSegmenter(truncated)
     pose = tmp_path / "pose.pt"
     torch.save({"format": "monodiff9d-weights-v1", "model": {}, "config": {}}, pose)

@@ -74,6 +74,7 @@ def _load_error(e: Exception) -> str:
         reason = m.group(1).split(" Please use")[0].strip()  # drop the advice to allow-list the global
         return f"refused by torch.load(weights_only=True), nothing in it was run: {reason}"
     first = next((line.strip() for line in text.splitlines() if line.strip()), "")
+    first = first.split(". ")[0]  # torch's first sentence says what broke; the rest is advice
     return f"{type(e).__name__}: {first}" if first else type(e).__name__
 
 
