@@ -244,7 +244,8 @@ def test_synthetic_frame_without_colour_png_and_orphans(synth_copy):
     (scene / "notes").write_text("a stray file")
     report = check_root(synth_copy)
     train = report.splits[0]
-    assert report.ok and train.frames == 3 and train.orphans == 5 + 1, report.format()
+    left = len(list(scene.glob("0001_*")))  # the frame's other files (and synth's record, 0001_files.json)
+    assert report.ok and train.frames == 3 and train.orphans == left + 1, report.format()
     out = report.format()
     assert "orphan files (in no frame of the split): 6" in out and "00001/0001_label.pkl" in out
     assert "1 frames in CAMERA/train/ are not in CAMERA/train_list.txt" in out
