@@ -247,7 +247,7 @@ def test_synthetic_frame_without_colour_png_and_orphans(synth_copy):
     left = len(list(scene.glob("0001_*")))  # the frame's other files (and synth's record, 0001_files.json)
     assert report.ok and train.frames == 3 and train.orphans == left + 1, report.format()
     out = report.format()
-    assert "orphan files (in no frame of the split): 6" in out and "00001/0001_label.pkl" in out
+    assert f"orphan files (in no frame of the split): {left + 1}" in out and "00001/0001_label.pkl" in out
     assert "1 frames in CAMERA/train/ are not in CAMERA/train_list.txt" in out
 
 
