@@ -29,9 +29,11 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import torch
+import torch.nn.functional as F
 import torchvision
 from torch import nn
 
+from monodiff9d.model import fastpath
 from monodiff9d.model.checkpoint import safe_torch_load
 from monodiff9d.model.config import RGB_BACKBONES, ModelConfig
 
@@ -75,9 +77,81 @@ class TinyCNN(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = x.contiguous(memory_format=torch.channels_last)
+        if fastpath.active() and not self.training and _foldable(self):
+            for conv in fastpath.cached(self, "_fast_folded", lambda: [_fold(s[0], s[1]) for s in self.stages]):
+                x = F.relu_(conv(x))
+            return x.mean(dim=(2, 3))
         for stage in self.stages:
             x = stage(x)
         return x.mean(dim=(2, 3))
+
+
+class ResNet18(torchvision.models.ResNet):
+    """torchvision's ResNet18 without ``fc`` (its 512-d pooled feature is c_rgb before fusion).
+
+    The same modules, parameter names and random initialisation as ``torchvision.models.resnet18()``
+    with ``fc = nn.Identity()``; only the eval-mode forward without autograd differs: BatchNorm folded
+    into the convolutions, ``channels_last`` (:mod:`monodiff9d.model.fastpath`).
+    """
+
+    def __init__(self) -> None:
+        super().__init__(torchvision.models.resnet.BasicBlock, [2, 2, 2, 2])
+        self.fc = nn.Identity()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if not (fastpath.active() and not self.training and _foldable(self)):
+            return super().forward(x)
+        stem, blocks = fastpath.cached(self, "_fast_folded", self._fold)
+        x = F.relu_(stem(x.contiguous(memory_format=torch.channels_last)))
+        x = F.max_pool2d(x, kernel_size=3, stride=2, padding=1)
+        for conv1, conv2, downsample in blocks:
+            identity = x if downsample is None else downsample(x)
+            x = F.relu_(conv2(F.relu_(conv1(x))).add_(identity))
+        return x.mean(dim=(2, 3))
+
+    def _fold(self) -> tuple[_FoldedConv, list[tuple[_FoldedConv, _FoldedConv, _FoldedConv | None]]]:
+        blocks = []
+        for layer in (self.layer1, self.layer2, self.layer3, self.layer4):
+            for b in layer:
+                down = None if b.downsample is None else _fold(b.downsample[0], b.downsample[1])
+                blocks.append((_fold(b.conv1, b.bn1), _fold(b.conv2, b.bn2), down))
+        return _fold(self.conv1, self.bn1), blocks
+
+
+class _FoldedConv:
+    """A convolution with the eval-mode BatchNorm after it folded in: ``w * s``, ``beta - mean * s`` for
+    ``s = gamma / sqrt(var + eps)``; the weight in ``channels_last``."""
+
+    def __init__(self, conv: nn.Conv2d, bn: nn.BatchNorm2d):
+        scale = bn.running_var.add(bn.eps).rsqrt()
+        if bn.weight is not None:
+            scale = scale * bn.weight
+        shift = -bn.running_mean * scale
+        if bn.bias is not None:
+            shift = shift + bn.bias
+        if conv.bias is not None:
+            shift = shift + conv.bias * scale
+        self.weight = (conv.weight * scale.view(-1, 1, 1, 1)).contiguous(memory_format=torch.channels_last)
+        self.bias = shift
+        self.stride, self.padding, self.dilation, self.groups = conv.stride, conv.padding, conv.dilation, conv.groups
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        return F.conv2d(x, self.weight, self.bias, self.stride, self.padding, self.dilation, self.groups)
+
+
+def _fold(conv: nn.Module, bn: nn.Module) -> _FoldedConv:
+    return _FoldedConv(conv, bn)  # type: ignore[arg-type]  # (the Sequential / BasicBlock members)
+
+
+def _foldable(module: nn.Module) -> bool:
+    """Every BatchNorm of ``module`` normalises with running statistics (eval mode, stats tracked) and
+    every convolution pads with zeros: the BatchNorm folds into the convolution before it."""
+    for m in module.modules():
+        if isinstance(m, nn.BatchNorm2d) and (m.training or m.running_mean is None or m.running_var is None):
+            return False
+        if isinstance(m, nn.Conv2d) and m.padding_mode != "zeros":
+            return False
+    return True
 
 
 class EfficientNetLite0(nn.Module):
@@ -116,9 +190,7 @@ def build_rgb_backbone(config: ModelConfig | str) -> nn.Module:
     """
     name = config if isinstance(config, str) else config.rgb_backbone
     if name == "resnet18":
-        net = torchvision.models.resnet18(weights=None)
-        net.fc = nn.Identity()  # the 512-d pooled feature is c_rgb before fusion
-        return net
+        return ResNet18()
     if name == "efficientnet_lite0":
         return EfficientNetLite0()
     if name == "tiny_cnn":

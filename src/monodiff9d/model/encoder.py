@@ -14,6 +14,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from monodiff9d.model import fastpath
 from monodiff9d.model.backbones import build_rgb_backbone
 from monodiff9d.model.config import ModelConfig
 from monodiff9d.model.layers import CrossAttentionBlock, TransformerBlock
@@ -94,9 +95,14 @@ class TNet(nn.Module):
         self.fcs = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise(dims))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        for conv in self.convs:
-            x = F.relu(conv(x))
-        x = _max_pool_points(x)
+        if fastpath.active():
+            for conv in self.convs[:-1]:
+                x = fastpath.linear_relu(x, conv)
+            x = F.relu_(_linear_max_pool(x, self.convs[-1]))
+        else:
+            for conv in self.convs:
+                x = F.relu(conv(x))
+            x = _max_pool_points(x)
         for fc in self.fcs[:-1]:
             x = F.relu(fc(x))
         x = self.fcs[-1](x)
@@ -129,6 +135,8 @@ class PointNet(nn.Module):
         self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise(dims))
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
+        if fastpath.active():
+            return self._forward_fast(points)
         x = points @ self.input_tnet(points)
         x = F.relu(self.stem(x))
         if self.feature_tnet is not None:
@@ -139,6 +147,35 @@ class PointNet(nn.Module):
             if i < last:
                 x = F.relu(x)
         return _max_pool_points(x)
+
+    def _forward_fast(self, points: torch.Tensor) -> torch.Tensor:
+        """The same function without autograd (:mod:`~monodiff9d.model.fastpath`): each transform folded
+        into the next layer's weight per object, the last layer's bias added after the pooling."""
+        x = F.relu_(_transformed_linear(points, self.input_tnet(points), self.stem))
+        layers = list(self.layers)
+        if self.feature_tnet is not None:
+            x = _transformed_linear(x, self.feature_tnet(x), layers.pop(0))
+            if not layers:
+                return x.amax(dim=1)
+            x = F.relu_(x)
+        for layer in layers[:-1]:
+            x = fastpath.linear_relu(x, layer)
+        return _linear_max_pool(x, layers[-1])
+
+
+def _transformed_linear(x: torch.Tensor, transform: torch.Tensor, layer: nn.Linear) -> torch.Tensor:
+    """``layer(x @ transform)`` for ``x (B, N, k)``, ``transform (B, k, k)``, as ``x @ (transform @ W^T) + b``."""
+    weight = transform @ layer.weight.t()  # (B, k, out): k x k x out per object instead of N x k x k
+    if layer.bias is None:
+        return torch.bmm(x, weight)
+    return torch.baddbmm(layer.bias, x, weight)
+
+
+def _linear_max_pool(x: torch.Tensor, layer: nn.Linear) -> torch.Tensor:
+    """``_max_pool_points(layer(x))`` with the bias added to the pooled ``(B, C)`` (``fl(z + b)`` is
+    monotone in ``z``: the same maximum), and ``amax``, which skips the arg-max."""
+    y = F.linear(x, layer.weight).amax(dim=1)
+    return y if layer.bias is None else y.add_(layer.bias)
 
 
 class ConditionEncoder(nn.Module):

@@ -11,7 +11,9 @@ softmax runs over the ``d`` key channels, not over one key; the output is then w
 heads interleaved (channel ``i * heads + h``). Hence the shortcut "attention over one token equals
 its value projection" does not hold for this network; the golden outputs confirm the channel form
 (``tests/model/test_official_parity.py``). It costs ``heads * d^2`` multiply-adds per object and
-block, under 1% of the block's linear layers, so there is nothing to gain from a shortcut anyway.
+block, under 1% of the block's linear layers, but as many exponentials (124k per object and block in
+the paper preset), which made the softmax a third of a block's time at batch 32; without autograd it
+runs as :func:`_channel_softmax_fast` (:mod:`monodiff9d.model.fastpath`).
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ import itertools
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from monodiff9d.model import fastpath
 
 
 class MLP(nn.Module):
@@ -84,10 +88,30 @@ class ChannelAttention(nn.Module):
         q = self.q(query).view(B, H, d)
         k = self.k(context).view(B, H, d)
         v = self.v(context).view(B, H, d)
-        # logits[b, h, i, j] = q_i * k_j * scale: the outer product the official q @ k^T forms over N = 1.
-        attn = (q.unsqueeze(-1) * k.unsqueeze(-2) * self.scale).softmax(dim=-1)
-        out = (attn @ v.unsqueeze(-1)).squeeze(-1)  # (B, H, d)
+        if fastpath.active() and B * C * d >= FAST_SOFTMAX_MIN_LOGITS:
+            out = _channel_softmax_fast(q * self.scale, k, v)
+        else:
+            # logits[b, h, i, j] = q_i * k_j * scale: the outer product the official q @ k^T forms over N = 1.
+            attn = (q.unsqueeze(-1) * k.unsqueeze(-2) * self.scale).softmax(dim=-1)
+            out = (attn @ v.unsqueeze(-1)).squeeze(-1)  # (B, H, d)
         return self.proj(out.transpose(1, 2).reshape(B, C))
+
+
+#: Below this many logits (``B * heads * d * d``) the plain softmax-then-matmul, with fewer calls, is the faster.
+FAST_SOFTMAX_MIN_LOGITS = 1 << 18
+
+
+def _channel_softmax_fast(a: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """``out_i = sum_j softmax_j(a_i k_j) v_j`` for ``a, k, v (B, H, d)``, in fewer passes over the ``(B, H, d, d)``
+    logits than softmax-then-matmul: the row maximum is known in advance (``a_i max_j k_j`` or ``a_i min_j k_j``,
+    by the sign of ``a_i``: rounding is monotone, so it is exactly the largest rounded logit), the exponentials
+    are taken in place, and one matrix product gives the weighted sum and the normaliser together."""
+    a = a.unsqueeze(-1)  # (B, H, d, 1)
+    k_max, k_min = k.amax(dim=-1, keepdim=True).unsqueeze(-1), k.amin(dim=-1, keepdim=True).unsqueeze(-1)
+    row_max = torch.maximum(a * k_max, a * k_min)
+    e = torch.addcmul(row_max.neg_(), a, k.unsqueeze(-2)).exp_()  # (B, H, d, d), every entry in (0, 1]
+    num_den = e @ torch.stack([v, torch.ones_like(v)], dim=-1)  # (B, H, d, 2)
+    return num_den[..., 0] / num_den[..., 1]
 
 
 class TransformerBlock(nn.Module):
