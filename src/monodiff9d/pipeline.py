@@ -408,7 +408,7 @@ class MonoDiff9DPipeline:
         return generator
 
     # --- the core: objects -> poses ----------------------------------------------------------------
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_objects(
         self,
         objects: ObjectBatch,

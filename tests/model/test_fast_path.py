@@ -20,6 +20,7 @@ from monodiff9d.model.network import MonoDiff9DNet
 from monodiff9d.model.pose import POSE_DIM
 
 RTOL, ATOL = 1e-5, 1e-6
+CHUNK_ROWS = fastpath.chunk_rows  # before the fixture below replaces it
 
 
 def close(fast: torch.Tensor, plain: torch.Tensor, what: str) -> None:
@@ -76,7 +77,9 @@ def compare(net: MonoDiff9DNet, batch: int = 3, n_points: int = 256) -> None:
 
 @pytest.fixture(autouse=True)
 def fused_softmax_always(monkeypatch):
+    """The fused softmax at every batch size, and the batch split into chunks of two objects at most."""
     monkeypatch.setattr(layers, "FAST_SOFTMAX_MIN_LOGITS", 0)
+    monkeypatch.setattr(fastpath, "chunk_rows", lambda per_row, elements: 2)
 
 
 ABLATIONS = [
@@ -99,11 +102,19 @@ def test_fast_path_is_the_plain_network(overrides):
     compare(build(**overrides))
 
 
-def test_fast_path_at_batch_one_and_without_the_fused_softmax(monkeypatch):
+def test_fast_path_at_batch_one_unchunked_and_without_the_fused_softmax(monkeypatch):
     net = build()
     compare(net, batch=1)
+    monkeypatch.setattr(fastpath, "chunk_rows", lambda per_row, elements: 1 << 30)
+    compare(net, batch=5)
     monkeypatch.setattr(layers, "FAST_SOFTMAX_MIN_LOGITS", 1 << 62)
     compare(net, batch=5)
+
+
+def test_chunk_rows():
+    assert CHUNK_ROWS(1024 * 1024, fastpath.POINTS_CHUNK_ELEMENTS) == 2  # paper PointNet: 2 objects
+    assert CHUNK_ROWS(10**9, 100) == 1
+    assert CHUNK_ROWS(0, 100) == 100
 
 
 @pytest.mark.slow

@@ -133,10 +133,16 @@ class PointNet(nn.Module):
         self.feature_tnet = TNet(widths[0], tnet_conv_widths, tnet_fc_widths) if feature_transform else None
         dims = (*widths, out_dim)
         self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in itertools.pairwise(dims))
+        #: the widest per-point feature (T-Nets included)
+        self.widest = max(*dims, *tnet_conv_widths)
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         if fastpath.active():
-            return self._forward_fast(points)
+            # Objects are independent: a few at a time, so that the (n, N, 1024) activations stay in the caches.
+            rows = fastpath.chunk_rows(points.shape[1] * self.widest, fastpath.POINTS_CHUNK_ELEMENTS)
+            if rows >= points.shape[0]:
+                return self._forward_fast(points)
+            return torch.cat([self._forward_fast(p) for p in points.split(rows)])
         x = points @ self.input_tnet(points)
         x = F.relu(self.stem(x))
         if self.feature_tnet is not None:

@@ -57,6 +57,19 @@ def disabled() -> Iterator[None]:
         _enabled = previous
 
 
+#: Working-set sizes (float elements) the fast path splits a batch to: large enough that each call does real work,
+#: small enough that the intermediates stay in the CPU's caches instead of streaming through memory. PointNet's
+#: chain of per-point layers: 8 MB (the paper preset's widest layer is 4 MB per object; 1.7x on its PointNet at
+#: batch 32); the channel softmax, which passes over its logits three times: 2 MB (a core's L2).
+POINTS_CHUNK_ELEMENTS = 2 << 20
+SOFTMAX_CHUNK_ELEMENTS = 1 << 19
+
+
+def chunk_rows(per_row: int, elements: int) -> int:
+    """Rows (objects) per chunk when one row's widest intermediate holds ``per_row`` of the ``elements``."""
+    return max(1, elements // max(1, per_row))
+
+
 def linear_relu(x: torch.Tensor, layer: nn.Linear) -> torch.Tensor:
     """``relu(layer(x))`` for a per-point layer (``x (..., in)`` with many rows): on the CPU one oneDNN call with
     the bias and ReLU fused into the matrix product (the same sums; up to 3x faster than ``addmm`` + ``relu``,

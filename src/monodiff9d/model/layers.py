@@ -89,7 +89,13 @@ class ChannelAttention(nn.Module):
         k = self.k(context).view(B, H, d)
         v = self.v(context).view(B, H, d)
         if fastpath.active() and B * C * d >= FAST_SOFTMAX_MIN_LOGITS:
-            out = _channel_softmax_fast(q * self.scale, k, v)
+            a = q * self.scale
+            rows = fastpath.chunk_rows(C * d, fastpath.SOFTMAX_CHUNK_ELEMENTS)  # a chunk's (rows, H, d, d) logits
+            if rows >= B:
+                out = _channel_softmax_fast(a, k, v)
+            else:
+                parts = zip(a.split(rows), k.split(rows), v.split(rows), strict=True)
+                out = torch.cat([_channel_softmax_fast(*p) for p in parts])
         else:
             # logits[b, h, i, j] = q_i * k_j * scale: the outer product the official q @ k^T forms over N = 1.
             attn = (q.unsqueeze(-1) * k.unsqueeze(-2) * self.scale).softmax(dim=-1)
