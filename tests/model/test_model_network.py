@@ -226,3 +226,18 @@ def test_sinusoidal_embedding_layout():
     freqs = 10000.0 ** (-torch.arange(4) / 4)
     torch.testing.assert_close(e[2], torch.cat([(500 * freqs).cos(), (500 * freqs).sin()]))
     torch.testing.assert_close(sinusoidal_embedding(torch.tensor([7]), 8), sinusoidal_embedding(torch.tensor([7.0]), 8))
+
+
+def test_timestep_embedding_stays_float32_under_bfloat16_autocast(net):
+    """The sinusoid's arguments reach ~1000 rad: rounded to bfloat16 they scramble cos and sin (errors ~1); the
+    network computes them in float32 whatever the condition's dtype, so autocast only rounds the linear layer."""
+    rgb, points = make_inputs()
+    t = torch.tensor([500, 999, 1])
+    with torch.no_grad():
+        cond = net.encode(rgb, points)
+        want = net.time_embed(t.float())
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            half = Condition(cond.rgb.bfloat16(), cond.points.bfloat16(), cond.centroid)
+            got = net.condition_vector(t, half)[:, : net.config.time_dim]
+    assert got.dtype == torch.bfloat16
+    assert float((got.float() - want).abs().max()) < 0.05

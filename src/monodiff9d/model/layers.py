@@ -200,4 +200,5 @@ class TimestepEmbedding(nn.Module):
         self.linear = nn.Linear(dim, dim)
 
     def forward(self, t: torch.Tensor) -> torch.Tensor:
-        return F.silu(self.linear(sinusoidal_embedding(t, self.dim, self.max_period)))
+        e = sinusoidal_embedding(t, self.dim, self.max_period)
+        return F.silu(self.linear(e.to(self.linear.weight.dtype)))

@@ -51,7 +51,10 @@ class MonoDiff9DNet(nn.Module):
                 t = t.expand(len(cond))
             if t.shape != (len(cond),):
                 raise ValueError(f"MonoDiff9DNet: t must be ({len(cond)},) or a scalar, got {tuple(t.shape)}")
-            parts.insert(0, self.time_embed(t.to(cond.rgb.dtype)))
+            # The sinusoid's arguments reach ~1000 rad: computed in float32 (or float64) even for a reduced-precision
+            # condition (bfloat16 autocast or weights), where rounding t * w_k would scramble cos and sin.
+            dtype = torch.float64 if cond.rgb.dtype == torch.float64 else torch.float32
+            parts.insert(0, self.time_embed(t.to(dtype)).to(cond.rgb.dtype))
         return torch.cat(parts, dim=-1)
 
     def forward(self, x_t: torch.Tensor, t: torch.Tensor | None, cond: Condition) -> torch.Tensor:
