@@ -88,19 +88,22 @@ class ChannelAttention(nn.Module):
         q = self.q(query).view(B, H, d)
         k = self.k(context).view(B, H, d)
         v = self.v(context).view(B, H, d)
-        if fastpath.active() and B * C * d >= FAST_SOFTMAX_MIN_LOGITS:
-            a = q * self.scale
-            rows = fastpath.chunk_rows(C * d, fastpath.SOFTMAX_CHUNK_ELEMENTS)  # a chunk's (rows, H, d, d) logits
-            if rows >= B:
-                out = _channel_softmax_fast(a, k, v)
-            else:
-                parts = zip(a.split(rows), k.split(rows), v.split(rows), strict=True)
-                out = torch.cat([_channel_softmax_fast(*p) for p in parts])
-        else:
-            # logits[b, h, i, j] = q_i * k_j * scale: the outer product the official q @ k^T forms over N = 1.
-            attn = (q.unsqueeze(-1) * k.unsqueeze(-2) * self.scale).softmax(dim=-1)
-            out = (attn @ v.unsqueeze(-1)).squeeze(-1)  # (B, H, d)
-        return self.proj(out.transpose(1, 2).reshape(B, C))
+        return self.proj(channel_attention_core(q, k, v, self.scale).transpose(1, 2).reshape(B, C))
+
+
+def channel_attention_core(q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, scale: float) -> torch.Tensor:
+    """``out_i = sum_j softmax_j(scale q_i k_j) v_j`` per head: ``q, k, v (B, H, d)`` -> ``(B, H, d)``."""
+    B, H, d = q.shape
+    if fastpath.active() and B * H * d * d >= FAST_SOFTMAX_MIN_LOGITS:
+        a = q * scale
+        rows = fastpath.chunk_rows(H * d * d, fastpath.SOFTMAX_CHUNK_ELEMENTS)  # a chunk's (rows, H, d, d) logits
+        if rows >= B:
+            return _channel_softmax_fast(a, k, v)
+        parts = zip(a.split(rows), k.split(rows), v.split(rows), strict=True)
+        return torch.cat([_channel_softmax_fast(*p) for p in parts])
+    # logits[b, h, i, j] = q_i * k_j * scale: the outer product the official q @ k^T forms over N = 1.
+    attn = (q.unsqueeze(-1) * k.unsqueeze(-2) * scale).softmax(dim=-1)
+    return (attn @ v.unsqueeze(-1)).squeeze(-1)
 
 
 #: Below this many logits (``B * heads * d * d``) the plain softmax-then-matmul, with fewer calls, is the faster.
