@@ -118,7 +118,7 @@ def _channel_softmax_fast(a: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> 
     a = a.unsqueeze(-1)  # (B, H, d, 1)
     k_max, k_min = k.amax(dim=-1, keepdim=True).unsqueeze(-1), k.amin(dim=-1, keepdim=True).unsqueeze(-1)
     row_max = torch.maximum(a * k_max, a * k_min)
-    e = torch.addcmul(row_max.neg_(), a, k.unsqueeze(-2)).exp_()  # (B, H, d, d), every entry in (0, 1]
+    e = torch.mul(a, k.unsqueeze(-2)).sub_(row_max).exp_()  # (B, H, d, d), every entry in (0, 1]
     num_den = e @ torch.stack([v, torch.ones_like(v)], dim=-1)  # (B, H, d, 2)
     return num_den[..., 0] / num_den[..., 1]
 
