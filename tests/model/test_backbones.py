@@ -270,3 +270,20 @@ def test_compact_net_with_pretrained_lite0_runs():
         cond = net.encode(rgb, points)
         eps = net(torch.randn(2, POSE_DIM), torch.tensor([10, 500]), cond)
     assert cond.rgb.shape == (2, 128) and eps.shape == (2, POSE_DIM) and torch.isfinite(eps).all()
+
+
+def test_resnet18_is_torchvisions_without_fc():
+    """The same modules, names and seeded initialisation as ``torchvision.models.resnet18()`` with ``fc`` removed."""
+    torch.manual_seed(3)
+    ours = backbones.build_rgb_backbone("resnet18")
+    torch.manual_seed(3)
+    ref = torchvision.models.resnet18(weights=None)
+    ref.fc = torch.nn.Identity()
+    assert isinstance(ours, torchvision.models.ResNet)
+    a, b = ours.state_dict(), ref.state_dict()
+    assert list(a) == list(b) and all(torch.equal(a[k], b[k]) for k in a)
+    x = torch.randn(2, 3, 64, 64)
+    ours.eval(), ref.eval()
+    with torch.no_grad():
+        torch.testing.assert_close(ours(x), ref(x), rtol=1e-5, atol=1e-5)  # the fast path (folded BatchNorm)
+    torch.testing.assert_close(ours(x), ref(x), rtol=0, atol=0)  # with autograd: torchvision's own forward

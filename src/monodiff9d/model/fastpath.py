@@ -11,16 +11,22 @@ official-parity tests run through the fast path):
   (ReLU and ``+ b`` are monotone), so the widest layer's bias and ReLU act on the pooled ``(B, C)``
   vector, not on ``(B, N, C)``; the pooling is ``amax`` (``max`` also finds the arg-max, 10x slower
   on the CPU); the input and feature transforms fold into the next layer's weight,
-  ``(x T) W^T = x (T W^T)`` per object.
+  ``(x T) W^T = x (T W^T)`` per object; the other per-point layers are one oneDNN call each with the
+  bias and ReLU fused (:func:`linear_relu`); and the objects go a few at a time
+  (:data:`POINTS_CHUNK_ELEMENTS`), so that the ``(n, N, C)`` activations stay in the caches.
 * Backbones (:mod:`~monodiff9d.model.backbones`, eval mode): BatchNorm folded into the preceding
   convolution, weights and activations in ``channels_last`` (oneDNN's fast layout on the CPU). The
   folded weights are cached on the backbone and rebuilt when any of its parameters or buffers
   changes (a new tensor, or an in-place update: the version counter moves).
-* Channel attention (:mod:`~monodiff9d.model.layers`): the softmax over each head's channels as one
-  fused ``scaled_dot_product_attention`` call (the head's ``d`` channels as a sequence of length-1
-  tokens), instead of materialising the ``(B, heads, d, d)`` logits.
+* Channel attention (:mod:`~monodiff9d.model.layers`): the softmax over each head's channels in fewer
+  passes over its ``(B, heads, d, d)`` logits (the row maximum known in advance, the exponentials in
+  place, the sum and the weighted sum in one product), a few objects at a time
+  (:data:`SOFTMAX_CHUNK_ELEMENTS`), for batches with enough logits to gain from it.
 
-:func:`disabled` turns the fast path off (to compare against the plain code, or to time it).
+Module hooks on the rewritten modules (``PointNet``, ``TNet``, the backbones, ``ChannelAttention``) fire
+as before; hooks on their inner layers (a PointNet ``Linear``, a ResNet ``BatchNorm2d``) are not called on
+the fast path, which does not call those layers. :func:`disabled` turns the fast path off (to observe
+them, to compare against the plain code, or to time it).
 """
 
 from __future__ import annotations
