@@ -111,6 +111,17 @@ class Worker:
         self.proc.wait()
 
 
+def describe(src: Path) -> str:
+    """The git commit of the checkout holding ``src`` (``+dirty`` with uncommitted changes), or its path."""
+    try:
+        run = lambda *a: subprocess.run(["git", "-C", str(src), *a], capture_output=True, text=True, check=True)  # noqa: E731
+        commit = run("rev-parse", "--short", "HEAD").stdout.strip()
+        dirty = run("status", "--porcelain", "--untracked-files=no", "--", ".").stdout.strip()
+        return f"{commit}{'+dirty' if dirty else ''}"
+    except (OSError, subprocess.CalledProcessError):
+        return str(src)
+
+
 def max_pose_difference(a: dict, b: dict) -> float:
     """Largest difference between two trees' poses: rotation entries, translation and size in metres."""
     import numpy as np
@@ -279,9 +290,10 @@ def main() -> int:
             if base:
                 old = statistics.median(res["walls"]["baseline"])
                 q = res["ratios"]
+                fastest = min(res["walls"]["baseline"]) / min(res["walls"]["this tree"])
                 row += (
                     f" {old * 1000:.1f} ms | {batch / old:.1f} | **{statistics.median(q):.2f}x** "
-                    f"({min(q):.2f}-{max(q):.2f}) | {res['pose_diff']:.1e} |"
+                    f"({min(q):.2f}-{max(q):.2f}) | {fastest:.2f}x | {res['pose_diff']:.1e} |"
                 )
             rows.append(row)
             print(row, flush=True)
@@ -298,15 +310,17 @@ def main() -> int:
     header = "| preset | batch | rounds | this tree: time per call | objects/s |"
     rule = "|---|---|---|---|---|"
     if base:
-        header += " baseline: time per call | objects/s | speed-up (spread) | max pose difference |"
-        rule += "---|---|---|---|"
+        header += " baseline: time per call | objects/s | speed-up (spread) | fastest calls' ratio |"
+        header += " max pose difference |"
+        rule += "---|---|---|---|---|"
     cmd = " ".join(["benchmarks/model_speed.py", *sys.argv[1:]])
+    trees = describe(SRC) + (f", baseline: {describe(args.baseline_src)}" if base else "")
     clock = "wall clock" if args.clock == "wall" else "worker's CPU time"
     sections = [
         f"""## Pose-estimation speed (`benchmarks/model_speed.py`)
 
 Machine: {machine()}, {threads} torch threads; load average {load} at the end (other jobs share the machine).
-Command: `.venv/bin/python {cmd}`{" (baseline: the commit before the fast path, 9b301c1)" if base else ""}.
+Command: `.venv/bin/python {cmd}`; this tree: {trees}.
 
 Parameters (the official `DIFFUSION` has {OFFICIAL_NUM_PARAMETERS:,}: the paper preset lacks only its 124,416
 never-used LayerNorm parameters):
@@ -320,8 +334,11 @@ B objects (192x192 crops, 1024 points): encode once, S = 2 DDIM steps of the thr
 preset), one hypothesis, the decoding into poses; float32, random weights (seed 0), by the {clock}. Each tree runs in
 its own worker process; the calls alternate between the trees (ABBA), one call of each per round, at least
 {args.repeats} rounds and {args.min_seconds:g} s per row. Time per call: the median; speed-up: the median of the
-per-round ratios baseline / this tree, lowest and highest in brackets; max pose difference: between the trees' poses
-(rotation entries; metres) from the same weights and noise.
+per-round ratios baseline / this tree, lowest and highest in brackets; fastest calls' ratio: of each tree's fastest
+call (the least disturbed by other jobs); max pose difference: between the trees' poses (rotation entries; metres) from
+the same weights and noise. On a busy machine, `--threads 1 --clock cpu` is the steadier measure: with other jobs on
+the cores, 2-thread OpenMP calls wait at every barrier for a preempted thread (here they ran 5-15x slower than one
+thread while other jobs ran).
 
 {header}
 {rule}
@@ -358,7 +375,8 @@ from it (random weights: the poses are mostly clipped, so this difference unders
 loop from the recorded noise); max absolute error of size and translation (metres) and of the rotation entries.
 float32 is the parity tolerance's reference (1e-5 of the array's scale). bfloat16 is therefore not offered: its error
 is 3-4 orders of magnitude above the parity tolerance (W2's full-rank weights are the informative case; W1 saturates
-the clipped x0).
+the clipped x0). The bfloat16 errors vary from run to run with the kernels chosen (thread count): e.g. W2 autocast
+size 1e-2 to 4e-2, rotation 4e-2 to 7e-2.
 
 | weights | precision | size | translation | rotation |
 |---|---|---|---|---|
