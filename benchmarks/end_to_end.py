@@ -33,7 +33,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))  # this tree's package, wherever it is installed
 sys.path.insert(0, str(Path(__file__).parent))
 from _docs import machine, update_section
-from model_speed import Worker
+from model_speed import Worker, describe
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 SEED = 9  # the segmenter finds exactly the five objects of this scene
@@ -225,17 +225,19 @@ def main() -> int:
     mem_rule = "|---|" + "---|" * len(names)
     load = "/".join(f"{x:.1f}" for x in os.getloadavg())
     cmd = " ".join(["benchmarks/end_to_end.py", *sys.argv[1:]])
+    trees_desc = describe(SRC) + (f", baseline: {describe(args.baseline_src)}" if base else "")
     body = f"""## End-to-end latency of one frame (`benchmarks/end_to_end.py`)
 
 Machine: {machine()}, {trees_threads} torch threads; load average {load} at the end (other jobs share the machine).
-Command: `.venv/bin/python {cmd}`.
+Command: `.venv/bin/python {cmd}`; this tree: {trees_desc}.
 
 One 640x480 generated frame (val split, seed {SEED}) with 5 objects ({first["detections"]} found by the segmenter,
 {first["objects"]} posed) through `MonoDiff9DPipeline` with the embedded defaults of `monodiff9d predict`: the
 `synthetic-trained` segmenter and depth network (`weights/`), a `compact` pose network (random weights), the `paper`
 diffusion preset (S = 2, one hypothesis), float32 on the CPU. Median of {args.repeats} frames per tree, the trees
 alternating; each stage timed as `__call__` runs it (encode: hooks on the condition encoder; sampling: the rest of
-`predict_objects`, i.e. the DDIM steps and the decoding into poses).
+`predict_objects`, i.e. the DDIM steps and the decoding into poses). Segmentation and depth are the perception
+backends' own code, the same in both trees.
 
 {head}
 {rule}
