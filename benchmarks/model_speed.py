@@ -338,7 +338,7 @@ per-round ratios baseline / this tree, lowest and highest in brackets; fastest c
 call (the least disturbed by other jobs); max pose difference: between the trees' poses (rotation entries; metres) from
 the same weights and noise. On a busy machine, `--threads 1 --clock cpu` is the steadier measure: with other jobs on
 the cores, 2-thread OpenMP calls wait at every barrier for a preempted thread (here they ran 5-15x slower than one
-thread while other jobs ran).
+thread while other jobs ran). A baseline tree: `git worktree add --detach DIR COMMIT`, then `--baseline-src DIR/src`.
 
 {header}
 {rule}
