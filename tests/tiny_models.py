@@ -6,6 +6,21 @@ conftest.
 
 from __future__ import annotations
 
+#: ``--set`` overrides that make ``configs/depth.yaml`` a tiny depth network trained on a few 64x48 inputs.
+TINY_DEPTH_SETS = (
+    "net.encoder=tiny_cnn",
+    "net.pretrained=false",
+    "net.tiny_cnn_widths=[8, 12, 16, 24, 32]",
+    "net.decoder_widths=[24, 16, 12, 8, 8]",
+    "net.input_width=64",
+    "net.input_height=48",
+    "net.focal_px=57.75",
+    "freeze_encoder_bn=false",
+    "batch_size=2",
+    "val_every=null",
+    "threads=1",
+)
+
 TINY_MODEL = {
     "depth": 1,
     "global_dim": 32,

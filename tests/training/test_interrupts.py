@@ -35,7 +35,7 @@ from monodiff9d.training.interrupt import (
     stop_on_signals,
 )
 from monodiff9d.training.trainer import Trainer
-from tiny_models import TINY_MODEL
+from tiny_models import TINY_DEPTH_SETS, TINY_MODEL
 
 REPO = Path(__file__).resolve().parents[2]
 SRC = REPO / "src"
@@ -242,23 +242,7 @@ def test_signal_handlers_are_installed_in_the_main_thread_only_and_restored():
 # train-depth, train-segmenter (their own loops, the same behaviour)
 # --------------------------------------------------------------------------------------------------------------
 
-DEPTH_SETS = [
-    "net.encoder=tiny_cnn",
-    "net.pretrained=false",
-    "net.tiny_cnn_widths=[8, 12, 16, 24, 32]",
-    "net.decoder_widths=[24, 16, 12, 8, 8]",
-    "net.input_width=64",
-    "net.input_height=48",
-    "net.focal_px=57.75",
-    "freeze_encoder_bn=false",
-    "batch_size=2",
-    "warmup_steps=1",
-    "val_every=null",
-    "log_every=1",
-    "ckpt_every=1000",
-    "max_steps=200",
-    "threads=1",
-]
+DEPTH_SETS = ["warmup_steps=1", "log_every=1", "ckpt_every=1000", "max_steps=200", *TINY_DEPTH_SETS]
 
 
 def _sets(items: list[str]) -> list[str]:

@@ -14,7 +14,7 @@ import torch
 
 from monodiff9d.cli.main import main
 from monodiff9d.outputs import MARKER
-from tiny_models import TINY_MODEL
+from tiny_models import TINY_DEPTH_SETS, TINY_MODEL
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -99,20 +99,7 @@ def test_a_missing_or_empty_out_dir_is_used(train, tmp_path):
     assert (tmp_path / "new" / "deep" / MARKER).is_file()
 
 
-DEPTH_SETS = [
-    "net.encoder=tiny_cnn",
-    "net.pretrained=false",
-    "net.tiny_cnn_widths=[8, 12, 16, 24, 32]",
-    "net.decoder_widths=[24, 16, 12, 8, 8]",
-    "net.input_width=64",
-    "net.input_height=48",
-    "net.focal_px=57.75",
-    "freeze_encoder_bn=false",
-    "batch_size=2",
-    "val_every=null",
-    "max_steps=1",
-    "threads=1",
-]
+DEPTH_SETS = [*TINY_DEPTH_SETS, "max_steps=1"]
 
 
 @pytest.mark.parametrize(("command", "config"), [("train-depth", "depth.yaml"), ("train-segmenter", "segmenter.yaml")])
