@@ -37,6 +37,7 @@ from monodiff9d.perception.depth_training import (
     silog_loss,
 )
 from monodiff9d.perception.sources import EstimatorDepth
+from tiny_models import TINY_DEPTH_SETS
 
 REPO = Path(__file__).resolve().parents[2]
 TINY = {"encoder": "tiny_cnn", "pretrained": False, "tiny_cnn_widths": (8, 12, 16, 24, 32)}
@@ -367,17 +368,9 @@ def test_cli_trains_two_steps_and_resumes_exactly(synth, tmp_path, capsys):
     sets = [
         f"data_root={synth}",
         f"out_dir={out}",
-        "net.encoder=tiny_cnn",
-        "net.pretrained=false",
-        "net.tiny_cnn_widths=[8, 12, 16, 24, 32]",
-        "net.decoder_widths=[24, 16, 12, 8, 8]",
-        "net.input_width=64",
-        "net.input_height=48",
-        "net.focal_px=57.75",
-        "freeze_encoder_bn=false",
-        "batch_size=2",
+        *TINY_DEPTH_SETS,
         "warmup_steps=1",
-        "val_every=2",
+        "val_every=2",  # after TINY_DEPTH_SETS' val_every=null: the later --set wins
         "val_frames=1",
         "ckpt_every=1",
     ]
