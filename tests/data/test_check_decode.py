@@ -307,7 +307,7 @@ def test_command_line(real_root, capsys):
     out = capsys.readouterr().out
     assert "UNREADABLE: 1 files" in out and "0004_depth.png" in out and out.rstrip().endswith("PROBLEMS FOUND")
     assert main(["data", "check", str(real_root), "--quick", "0"]) == 2
-    assert capsys.readouterr().err.strip() == "monodiff9d data: error: --quick must be at least 1, got 0"
+    assert capsys.readouterr().err.strip() == "monodiff9d data check: error: --quick must be at least 1, got 0"
     assert main(["data", "check", str(real_root / f"{FRAME}_meta.txt")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.endswith("0004_meta.txt: dataset root is not a folder") and len(err.splitlines()) == 1

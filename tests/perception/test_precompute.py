@@ -211,7 +211,7 @@ def test_cli_runs_and_names_the_estimator(root, capsys):
 def test_cli_errors_name_the_argument(root, capsys, extra, message):
     assert main(["depth", "precompute", str(root), "--no-progress", *extra]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("monodiff9d depth: error: ")
+    assert err.startswith("monodiff9d depth precompute: error: ")
     assert __import__("re").search(message, err), err
 
 

@@ -58,7 +58,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         # Library code raises errors that name the file or argument; show them without a traceback.
         # One line, whatever the message: a library's multi-line text must not break the promise.
         message = " ".join(line.strip() for line in str(e).splitlines() if line.strip())
-        print(f"monodiff9d {args.command}: error: {message}", file=sys.stderr)
+        action = getattr(args, f"{args.command}_command", None)  # `data check`, `depth precompute`
+        print(f"monodiff9d {args.command}{f' {action}' if action else ''}: error: {message}", file=sys.stderr)
         return 2
 
 
