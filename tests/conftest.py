@@ -45,3 +45,15 @@ def tiny_weights(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("weights") / "model.pt"
     save_checkpoint(path, tiny_pose_net(), diffusion=preset("x0").to_dict(), provenance={"steps": 0})
     return path
+
+
+@pytest.fixture
+def one_torch_thread():
+    """One torch thread for the test (restored after): two threads on two busy cores stall at every OpenMP barrier,
+    and subprocesses started with ``OMP_NUM_THREADS=torch.get_num_threads()`` follow it."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

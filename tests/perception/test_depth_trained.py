@@ -44,13 +44,7 @@ TINY = {"encoder": "tiny_cnn", "pretrained": False, "tiny_cnn_widths": (8, 12, 1
 TINY["decoder_widths"] = (24, 16, 12, 8, 8)
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread: the machine runs other work, and two threads on two busy cores are far slower."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # see tests/conftest.py
 
 
 GENERATE = """

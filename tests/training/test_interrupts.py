@@ -41,13 +41,7 @@ REPO = Path(__file__).resolve().parents[2]
 SRC = REPO / "src"
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread here and in the children: two threads on two busy cores stall (see configs/depth.yaml)."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # see tests/conftest.py
 
 
 def _env() -> dict[str, str]:

@@ -10,7 +10,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-import torch
 
 from monodiff9d.cli.main import main
 from monodiff9d.outputs import MARKER
@@ -19,12 +18,7 @@ from tiny_models import TINY_DEPTH_SETS, TINY_MODEL
 REPO = Path(__file__).resolve().parents[2]
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # see tests/conftest.py
 
 
 def _files(folder: Path) -> list[str]:
