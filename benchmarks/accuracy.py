@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -77,7 +78,9 @@ RUNS: dict[str, tuple[dict, str, dict, str]] = {
         "RGB backbone EfficientNet-Lite0 from ImageNet (instead of tiny_cnn from scratch)",
     ),
 }
-#: inference-time variants scored on every diffusion run's weights: name -> (diffusion overrides, steps, K)
+#: the runs whose weights are scored under every inference variant (and on the real frame)
+SAMPLER_RUNS = ("diffusion-sensor", "diffusion-trained")
+#: inference-time variants scored on the SAMPLER_RUNS' weights: name -> (diffusion overrides, steps, K)
 VARIANTS: dict[str, tuple[dict, int | None, int | None]] = {
     "default": ({}, None, None),
     **{f"S={s}": ({}, s, None) for s in (1, 3, 5, 10)},
@@ -195,28 +198,38 @@ def git_commit() -> str:
 
 
 def run_one(name: str, seed: int, work: Path, steps: int | None) -> dict:
+    """Train one configuration; a run a killed earlier part left half done continues from its last checkpoint
+    (resume is exact: the trainer's interrupt tests check it bitwise)."""
     cfg = train_config(name, seed, work, steps)
+    last = Path(cfg.out_dir) / "checkpoints" / "last.pt"
+    resume = last if last.is_file() else None
     t0 = time.perf_counter()
-    trainer = Trainer(cfg)
-    logs = trainer.fit()
+    trainer = Trainer(cfg, resume=resume)
+    resumed_at = trainer.step
+    trainer.fit()
     train_s = time.perf_counter() - t0
     weights = Path(cfg.out_dir) / "model.pt"
+    # the last logged loss of the whole run (fit() returns only the steps of this part when resumed)
+    rows = (Path(cfg.out_dir) / "train_log.csv").read_text().splitlines()[1:]
+    losses = [float(r.split(",")[1]) for r in rows if r]
     return {
         "name": name,
         "seed": seed,
         "config": config_key(cfg),
         "weights": str(weights),
         "train_seconds": round(train_s, 1),
+        "resumed_at_step": resumed_at,
         "git_commit": git_commit(),
-        "final_loss": float(np.mean([s.loss for s in logs[-20:]])),
+        "final_loss": losses[-1] if losses else float("nan"),
         "variants": {},
     }
 
 
 def score_variants(record: dict, work: Path) -> bool:
     """Fill in the missing inference variants of a finished run; True when something was added."""
-    model, depth, _, _ = RUNS[record["name"]]
-    names = list(VARIANTS) if model.get("diffusion", True) else ["default"]
+    depth = RUNS[record["name"]][1]
+    # the sampler's settings are studied on two runs' weights (the tables show no others); every run gets its default
+    names = list(VARIANTS) if record["name"] in SAMPLER_RUNS else ["default"]
     missing = [v for v in names if v not in record["variants"]]
     if not missing:
         return False
@@ -226,7 +239,8 @@ def score_variants(record: dict, work: Path) -> bool:
         over, steps, k = VARIANTS[v]
         pipe = MonoDiff9DPipeline(base.model, base.diffusion.replace(**over)) if over else base
         record["variants"][v] = score(pipe, loader, steps=steps, hypotheses=k)
-    record["real"] = real_frame(base, record)
+    if record["name"] in SAMPLER_RUNS:
+        record["real"] = real_frame(base, record)
     return True
 
 
@@ -408,6 +422,53 @@ def real_table(records: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def compare(records: list[dict], a: tuple[str, str], b: tuple[str, str], metric: str = "10deg10cm") -> str:
+    """One claim checked on the data: run/variant ``a`` against ``b`` on ``metric``, with a verdict that counts
+    the seeds. A difference counts only when both rows have 2+ seeds and it exceeds twice the combined seed
+    std; with one seed the numbers are given as indicative only."""
+    sa, sb = summarise(records, *a), summarise(records, *b)
+    if sa is None or sb is None:
+        return "not run yet"
+    (ma, da, _, _), (mb, db, _, _) = sa[metric], sb[metric]
+    n = min(sa["seeds"], sb["seeds"])
+    nums = f"{ma:.1f} vs {mb:.1f} ({LABELS[metric]}, {n} seed{'s' if n > 1 else ''})"
+    if n < 2:
+        return f"{nums}: one seed, indicative only"
+    margin = 2 * float(np.hypot(da, db))
+    if ma - mb > margin:
+        return f"{nums}: higher, beyond the seed spread (2σ = {margin:.1f})"
+    if mb - ma > margin:
+        return f"{nums}: LOWER, beyond the seed spread (2σ = {margin:.1f})"
+    return f"{nums}: no difference beyond the seed spread (2σ = {margin:.1f})"
+
+
+def claims(records: list[dict]) -> str:
+    """The paper's claims, each as the comparison that tests it in this world (the verdicts are computed)."""
+    d = "default"
+    rows = [
+        ("Table 3: with coarse depth, diffusion beats regression (25.7 vs 19.3 10°10cm on REAL275)",
+         "diffusion vs regression, simulated monocular depth", ("diffusion-simlvm", d), ("regression-simlvm", d)),
+        ("", "diffusion vs regression, trained monocular depth", ("diffusion-trained", d), ("regression-trained", d)),
+        ("", "diffusion vs regression, sensor depth (not a paper claim: the RGB-D control)",
+         ("diffusion-sensor", d), ("regression-sensor", d)),
+        ("Table 4: the fusion G_f helps", "with vs without fusion", ("diffusion-trained", d), ("no-fusion", d)),
+        ("Table 4: the timestep condition T_s helps", "with vs without", ("diffusion-trained", d), ("no-timestep", d)),
+        ("Table 4: transformer blocks T_b beat MLP blocks", "transformer vs MLP",
+         ("diffusion-trained", d), ("mlp-blocks", d)),
+        ("Table 4: the skip connections S_c help", "concatenated skips vs none",
+         ("diffusion-trained", d), ("no-skip", d)),
+        ("", "concatenated vs summed skips", ("diffusion-trained", d), ("skip-sum", d)),
+        ("two DDIM steps suffice", "S=2 vs S=10, trained depth",
+         ("diffusion-trained", d), ("diffusion-trained", "S=10")),
+        ("", "S=2 vs S=1, trained depth", ("diffusion-trained", d), ("diffusion-trained", "S=1")),
+        ("(ours) ImageNet Lite0 vs tiny_cnn from scratch", "Lite0 vs tiny_cnn, trained depth",
+         ("lite0-imagenet", d), ("diffusion-trained", d)),
+    ]  # fmt: skip
+    lines = ["| paper's claim | comparison | result |", "|---|---|---|"]
+    lines += [f"| {claim} | {what} | {compare(records, a, b)} |" for claim, what, a, b in rows]
+    return "\n".join(lines)
+
+
 def report(work: Path, args) -> str:
     records = load_records(work)
     plot(records, DOCS / "accuracy_steps.png", DOCS / "accuracy_hypotheses.png", DOCS / "accuracy_calibration.png")
@@ -437,11 +498,12 @@ def report(work: Path, args) -> str:
                     f"| {name} | {v} | {s['rotation'][0]:.2f} ± {s['rotation'][1]:.2f} | "
                     f"{s['translation'][0]:.2f} ± {s['translation'][1]:.2f} | {s['n']} |"
                 )
-    cmd = " ".join(["benchmarks/accuracy.py", *sys.argv[1:]])
+    # the suite's command (the one that trains and scores), not this --report call
+    cmd = " ".join(["benchmarks/accuracy.py", *(a for a in sys.argv[1:] if a != "--report")])
     return f"""## Accuracy in the synthetic world (`benchmarks/accuracy.py`)
 
-Machine: {machine()}. Command: `.venv/bin/python {cmd}` (rerun until `all runs done`; `--report` rewrites this
-section from the finished runs). Runs finished: {len(done)} of {len(RUNS) * len(args.seeds)}.
+Machine: {machine()}. Command: `.venv/bin/python {cmd}` (rerun until `all runs done`; the same command with
+`--report` rewrites this section from the finished runs). Runs finished: {len(done)} of {len(RUNS) * len(args.seeds)}.
 
 **Synthetic scenes, not REAL275.** Train: {TRAIN["scenes"]} x {TRAIN["frames"]} generated frames (seed
 {TRAIN["seed"]}); val: {VAL["scenes"]} x {VAL["frames"]} frames of other object instances (seed {VAL["seed"]}),
@@ -450,6 +512,10 @@ mAP (%) as mean ± std over the training seeds (the `seeds` column); the correct
 `legacy` IoU beside it. Depth is the same in training and test: `sensor` (rendered, the RGB-D upper bound),
 `simlvm` (sensor depth corrupted like a monocular estimate), `trained` (the release monocular depth network on
 the colour image: the paper's RGB-only setting).
+
+### The paper's claims, checked (computed from the tables below)
+
+{claims(records)}
 
 ### Depth, and diffusion against the regression twin (Table 3)
 
@@ -525,6 +591,8 @@ def main() -> int:
                 print(f"== {name} seed {seed}: training", flush=True)
                 record = run_one(name, seed, work, args.steps)
                 atomic_write_text(path, json.dumps(record, indent=1))
+                # the training checkpoints (130 MB each for compact) are not needed once model.pt is written
+                shutil.rmtree(Path(record["weights"]).parent / "checkpoints", ignore_errors=True)
             if score_variants(record, work):
                 atomic_write_text(path, json.dumps(record, indent=1))
                 d = record["variants"]["default"]["aabb"]

@@ -28,7 +28,7 @@ from __future__ import annotations
 import os
 import signal
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
@@ -126,13 +126,12 @@ def _in_forked_child(signum: int, previous: dict[int, object], frame: FrameType 
 
 
 @contextmanager
-def stop_on_signals(signals: Sequence[int] = STOP_SIGNALS) -> Iterator[StopRequest]:
-    """Within the block, the first of ``signals`` sets the yielded :class:`StopRequest`; a second
-    raises ``KeyboardInterrupt`` at once. Outside the main thread nothing is installed (the request
-    can still be set with :meth:`StopRequest.request`)."""
-    stop = StopRequest()
+def _handling(signals: Sequence[int], on_signal: Callable[[int], None]) -> Iterator[bool]:
+    """Within the block, ``on_signal(signum)`` runs on each of ``signals`` in this process (forked children
+    inherit the handler and behave as the module docstring says); the previous handlers come back on exit.
+    Yields False, installing nothing, outside the main thread (Python allows handlers only there)."""
     if not _in_main_thread():
-        yield stop
+        yield False
         return
     owner = os.getpid()
     previous: dict[int, object] = {}
@@ -141,37 +140,40 @@ def stop_on_signals(signals: Sequence[int] = STOP_SIGNALS) -> Iterator[StopReque
         if os.getpid() != owner:
             _in_forked_child(signum, previous, frame)
             return
-        if stop.requested:
-            raise KeyboardInterrupt
-        stop.request(signum)
+        on_signal(signum)
 
     previous.update(_install(signals, handler))
     try:
-        yield stop
+        yield True
     finally:
         _restore(previous)
 
 
 @contextmanager
+def stop_on_signals(signals: Sequence[int] = STOP_SIGNALS) -> Iterator[StopRequest]:
+    """Within the block, the first of ``signals`` sets the yielded :class:`StopRequest`; a second
+    raises ``KeyboardInterrupt`` at once. Outside the main thread nothing is installed (the request
+    can still be set with :meth:`StopRequest.request`)."""
+    stop = StopRequest()
+
+    def on_signal(signum: int) -> None:
+        if stop.requested:
+            raise KeyboardInterrupt
+        stop.request(signum)
+
+    with _handling(signals, on_signal):
+        yield stop
+
+
+@contextmanager
 def raise_on_signals(signals: Sequence[int] = STOP_SIGNALS) -> Iterator[None]:
     """Within the block, each of ``signals`` raises :class:`Interrupted` where the program is (main thread only)."""
-    if not _in_main_thread():
-        yield
-        return
-    owner = os.getpid()
-    previous: dict[int, object] = {}
 
-    def handler(signum: int, frame: FrameType | None) -> None:
-        if os.getpid() != owner:
-            _in_forked_child(signum, previous, frame)
-            return
+    def on_signal(signum: int) -> None:
         raise Interrupted(signum)
 
-    previous.update(_install(signals, handler))
-    try:
+    with _handling(signals, on_signal):
         yield
-    finally:
-        _restore(previous)
 
 
 def ignore_sigint_in_worker(worker_id: int | None = None) -> None:
