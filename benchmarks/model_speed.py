@@ -247,6 +247,17 @@ def bf16_error_rows(golden: Path) -> list[str]:
     return rows
 
 
+#: issue 12's targets: (preset, batch) -> the speed-up over the baseline tree (today's code when it was filed)
+TARGETS = {("paper", 32): 2.0, ("paper", 1): 2.5, ("compact", 32): 1.3}
+
+
+def target_cell(preset: str, batch: int, speedup: float) -> str:
+    t = TARGETS.get((preset, batch))
+    if t is None:
+        return "–"
+    return f"{t:.1f}x: {'met' if speedup >= t else '**not met**'}"
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--baseline-src", type=Path, help="the src/ folder of the code to compare with")
@@ -294,6 +305,7 @@ def main() -> int:
                 row += (
                     f" {old * 1000:.1f} ms | {batch / old:.1f} | **{statistics.median(q):.2f}x** "
                     f"({min(q):.2f}-{max(q):.2f}) | {fastest:.2f}x | {res['pose_diff']:.1e} |"
+                    f" {target_cell(preset, batch, statistics.median(q))} |"
                 )
             rows.append(row)
             print(row, flush=True)
@@ -311,8 +323,8 @@ def main() -> int:
     rule = "|---|---|---|---|---|"
     if base:
         header += " baseline: time per call | objects/s | speed-up (spread) | fastest calls' ratio |"
-        header += " max pose difference |"
-        rule += "---|---|---|---|---|"
+        header += " max pose difference | target (issue 12) |"
+        rule += "---|---|---|---|---|---|"
     cmd = " ".join(["benchmarks/model_speed.py", *sys.argv[1:]])
     trees = describe(SRC) + (f", baseline: {describe(args.baseline_src)}" if base else "")
     clock = "wall clock" if args.clock == "wall" else "worker's CPU time"
@@ -338,7 +350,8 @@ per-round ratios baseline / this tree, lowest and highest in brackets; fastest c
 call (the least disturbed by other jobs); max pose difference: between the trees' poses (rotation entries; metres) from
 the same weights and noise. On a busy machine, `--threads 1 --clock cpu` is the steadier measure: with other jobs on
 the cores, 2-thread OpenMP calls wait at every barrier for a preempted thread (here they ran 5-15x slower than one
-thread while other jobs ran). A baseline tree: `git worktree add --detach DIR COMMIT`, then `--baseline-src DIR/src`.
+thread while other jobs ran). A baseline tree: `git worktree add --detach DIR COMMIT`, then `--baseline-src DIR/src`;
+the target column holds issue 12's targets, set against 9b301c1 (the code the issue was filed on) as the baseline.
 
 {header}
 {rule}
