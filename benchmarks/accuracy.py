@@ -335,11 +335,17 @@ def spread_stats(records: list[dict], name: str, variant: str) -> dict | None:
         sp = v["spread"]
         rho_r = spearmanr(sp["rotation_deg"], sp["error_deg"]).statistic
         rho_t = spearmanr(sp["translation_m"], sp["error_cm"]).statistic
-        per_seed.append((rho_r, rho_t))
+        per_seed.append((rho_r, rho_t, np.median(sp["rotation_deg"]), np.median(sp["translation_m"])))
     if not per_seed:
         return None
     a = np.array(per_seed)
-    return {"rotation": (a[:, 0].mean(), a[:, 0].std()), "translation": (a[:, 1].mean(), a[:, 1].std()), "n": len(a)}
+    return {
+        "rotation": (a[:, 0].mean(), a[:, 0].std()),
+        "translation": (a[:, 1].mean(), a[:, 1].std()),
+        "median_spread_deg": float(a[:, 2].mean()),
+        "median_spread_mm": float(a[:, 3].mean() * 1000),
+        "n": len(a),
+    }
 
 
 def plot(records: list[dict], path_s: Path, path_k: Path, path_cal: Path) -> None:
@@ -347,6 +353,7 @@ def plot(records: list[dict], path_s: Path, path_k: Path, path_cal: Path) -> Non
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
     for path, xs, label, fmt in (
         (path_s, [1, 2, 3, 5, 10], "DDIM steps S", lambda x: "default" if x == 2 else f"S={x}"),
@@ -390,6 +397,7 @@ def plot(records: list[dict], path_s: Path, path_k: Path, path_cal: Path) -> Non
             ax.plot(np.array(mid) * (100 if unit == "cm" else 1), med, marker="o", color=colour, label=name)
             ax.set_xscale("log")
             ax.set_yscale("log")
+            ax.xaxis.set_minor_formatter(NullFormatter())  # a narrow decade otherwise labels every minor tick
             ax.set_xlabel(f"reported spread ({'deg' if unit == '°' else 'cm, translation std'})")
             ax.set_ylabel(f"error ({unit})")
             ax.grid(alpha=0.3)
@@ -496,7 +504,8 @@ def report(work: Path, args) -> str:
             if s:
                 cal.append(
                     f"| {name} | {v} | {s['rotation'][0]:.2f} ± {s['rotation'][1]:.2f} | "
-                    f"{s['translation'][0]:.2f} ± {s['translation'][1]:.2f} | {s['n']} |"
+                    f"{s['translation'][0]:.2f} ± {s['translation'][1]:.2f} | "
+                    f"{s['median_spread_deg']:.3f}° / {s['median_spread_mm']:.3f} mm | {s['n']} |"
                 )
     # the suite's command (the one that trains and scores), not this --report call
     cmd = " ".join(["benchmarks/accuracy.py", *(a for a in sys.argv[1:] if a != "--report")])
@@ -530,8 +539,8 @@ the colour image: the paper's RGB-only setting).
 Does the spread of the K hypotheses predict the error? Spearman rank correlation of each object's reported
 spread with its error (mean ± std over seeds):
 
-| model | K | rotation spread vs error | translation std vs error | seeds |
-|---|---|---|---|---|
+| model | K | rotation spread vs error | translation std vs error | median spread (rotation / translation) | seeds |
+|---|---|---|---|---|---|
 {chr(10).join(cal)}
 
 ![spread against error](accuracy_calibration.png)
