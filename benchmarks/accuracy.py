@@ -70,7 +70,7 @@ RUNS: dict[str, tuple[dict, str, dict, str]] = {
     "no-timestep": ({"timestep_condition": False}, "trained", {}, "Table 4 T_s off: t is not a condition"),
     "mlp-blocks": ({"block_type": "mlp"}, "trained", {}, "Table 4 T_b: MLP blocks instead of transformer blocks"),
     "no-skip": ({"skip": "none"}, "trained", {}, "Table 4 S_c off: no U-Net skip connections"),
-    "skip-sum": ({"skip": "sum"}, "trained", {}, "Table 4 S_c: skips summed instead of concatenated"),
+    "skip-residual": ({"skip": "residual"}, "trained", {}, "Table 4 S_c: skips added (residual), not concatenated"),
     "lite0-imagenet": (
         {"rgb_backbone": "efficientnet_lite0"},
         "trained",
@@ -465,7 +465,7 @@ def claims(records: list[dict]) -> str:
          ("diffusion-trained", d), ("mlp-blocks", d)),
         ("Table 4: the skip connections S_c help", "concatenated skips vs none",
          ("diffusion-trained", d), ("no-skip", d)),
-        ("", "concatenated vs summed skips", ("diffusion-trained", d), ("skip-sum", d)),
+        ("", "concatenated vs added (residual) skips", ("diffusion-trained", d), ("skip-residual", d)),
         ("two DDIM steps suffice", "S=2 vs S=10, trained depth",
          ("diffusion-trained", d), ("diffusion-trained", "S=10")),
         ("", "S=2 vs S=1, trained depth", ("diffusion-trained", d), ("diffusion-trained", "S=1")),
@@ -495,7 +495,7 @@ def report(work: Path, args) -> str:
     sampler_rows = [(f"{lab} — {n.split('-')[1]} depth", n, v) for n in ("diffusion-sensor", "diffusion-trained")
                     for lab, v in sampler]  # fmt: skip
     ablation_rows = [(RUNS[n][3], n, "default") for n in
-                     ("diffusion-trained", "no-fusion", "no-timestep", "mlp-blocks", "no-skip", "skip-sum",
+                     ("diffusion-trained", "no-fusion", "no-timestep", "mlp-blocks", "no-skip", "skip-residual",
                       "lite0-imagenet")]  # fmt: skip
     cal = []
     for name in ("diffusion-sensor", "diffusion-trained"):
@@ -583,6 +583,8 @@ def main() -> int:
         update_section("accuracy", body)
         print(body)
         return 0
+    for name in names:  # every configuration is checked before hours of work start, not when its turn comes
+        train_config(name, args.seeds[0], work, args.steps)
     prepare_data(work / "data")
     t_start = time.perf_counter()
     pending = 0
