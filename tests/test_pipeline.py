@@ -18,6 +18,7 @@ from monodiff9d.diffusion.config import preset as diffusion_preset
 from monodiff9d.geometry.camera import REAL275
 from monodiff9d.geometry.rotations import project_to_so3
 from monodiff9d.model.checkpoint import read_checkpoint, save_checkpoint
+from monodiff9d.model.config import RGB_BACKBONES
 from monodiff9d.perception.base import Instance
 from monodiff9d.pipeline import MonoDiff9DPipeline, ObjectPredictions, as_intrinsics, frame_results
 
@@ -49,6 +50,24 @@ def test_a_weights_file_without_diffusion_samples_with_the_paper_preset(tmp_path
     save_checkpoint(path, tiny_net())
     assert read_checkpoint(path)["diffusion"] is None
     assert MonoDiff9DPipeline.from_pretrained(path).diffusion == diffusion_preset("paper")
+
+
+@pytest.mark.parametrize("backbone", RGB_BACKBONES)
+def test_a_saved_network_of_every_rgb_backbone_loads_and_poses_as_it_was(backbone, tmp_path, tiny_net, frame):
+    """from_pretrained builds the network on the meta device and assigns the file's tensors: nothing the network
+    holds may be missing from its state_dict (the Lite0 input affine once was a non-persistent buffer, left
+    without values: every Lite0-trained model failed to load)."""
+    net = tiny_net(rgb_backbone=backbone)
+    path = tmp_path / "model.pt"
+    save_checkpoint(path, net, diffusion=diffusion_preset("x0").to_dict())
+    loaded = MonoDiff9DPipeline.from_pretrained(path, device="cpu")
+    assert not any(t.is_meta for t in (*loaded.model.parameters(), *loaded.model.buffers()))
+    rgb, depth = frame.read_color(), frame.read_sensor_depth()
+    masks = instances(GroundTruthMasks()(frame, rgb))[:2]
+    out = loaded(rgb, REAL275, masks=masks, depth=depth)
+    ref = MonoDiff9DPipeline(net, diffusion_preset("x0"))(rgb, REAL275, masks=masks, depth=depth)
+    assert len(out.objects) == len(ref.objects) == 2
+    np.testing.assert_array_equal(np.stack([o.srt for o in out.objects]), np.stack([o.srt for o in ref.objects]))
 
 
 def test_real_frame_poses_with_sensor_depth_and_mrcnn_masks(weights, frame):

@@ -341,23 +341,17 @@ class MonoDiff9DPipeline:
         without one (an older weights file) samples with the ``paper`` preset, the official sampler.
         ``device``: None picks CUDA when available, else the CPU. Other keywords go to the constructor.
         """
-        from monodiff9d.model.checkpoint import read_checkpoint
-        from monodiff9d.model.network import MonoDiff9DNet
+        from monodiff9d.model.checkpoint import network_from_checkpoint, read_checkpoint
 
         ck = read_checkpoint(checkpoint)
         if diffusion is None:
             stored = ck.get("diffusion")
             diffusion = DiffusionConfig.from_dict(stored, f"{checkpoint}: diffusion") if stored else None
             diffusion = diffusion or diffusion_preset("paper")
-        with torch.device("meta"):
-            model = MonoDiff9DNet(ck["config"])
-        try:
-            model.load_state_dict(ck["model"], strict=True, assign=True)
-        except RuntimeError as e:
-            raise ValueError(f"{checkpoint}: the weights do not fit the network its config describes ({e})") from e
+        model = network_from_checkpoint(ck, checkpoint)
         if device is None:
             device = "cuda" if torch.cuda.is_available() else "cpu"
-        pipe = cls(model.eval(), diffusion, depth=depth, segmenter=segmenter, **kwargs)
+        pipe = cls(model, diffusion, depth=depth, segmenter=segmenter, **kwargs)
         pipe.provenance = dict(ck.get("provenance") or {})
         return pipe.to(device)
 

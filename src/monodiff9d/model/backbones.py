@@ -28,6 +28,7 @@ import os
 from collections.abc import Mapping
 from pathlib import Path
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 import torchvision
@@ -173,14 +174,21 @@ class EfficientNetLite0(nn.Module):
         except ImportError as e:  # a pinned dependency; only a broken install lacks it
             raise ImportError("rgb_backbone 'efficientnet_lite0' needs the 'timm' package (pip install timm)") from e
         self.net = timm.create_model("tf_efficientnet_lite0", pretrained=False, num_classes=num_classes)
-        mean, std = torch.tensor(IMAGENET_MEAN), torch.tensor(IMAGENET_STD)
+        # float32 in numpy, not torch: under a torch.device("meta") context (from_pretrained) torch tensors hold
+        # no values
+        mean, std = np.asarray(IMAGENET_MEAN, np.float32), np.asarray(IMAGENET_STD, np.float32)
         # x01 = x * std + mean;  y = (255 x01 - 127) / 128 = x * scale + shift
-        scale, shift = 255.0 * std / LITE_TF_STD, (255.0 * mean - LITE_TF_MEAN) / LITE_TF_STD
-        self.register_buffer("in_scale", scale.view(1, 3, 1, 1), persistent=False)
-        self.register_buffer("in_shift", shift.view(1, 3, 1, 1), persistent=False)
+        scale = np.float32(255.0) * std / np.float32(LITE_TF_STD)
+        shift = (np.float32(255.0) * mean - np.float32(LITE_TF_MEAN)) / np.float32(LITE_TF_STD)
+        # Plain numbers, not buffers: a non-persistent buffer is in no state_dict, so a network built on the
+        # meta device and loaded from a weights file (from_pretrained) would be left without its values.
+        self.in_scale: tuple[float, ...] = tuple(scale.tolist())
+        self.in_shift: tuple[float, ...] = tuple(shift.tolist())
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x * self.in_scale.to(x.dtype) + self.in_shift.to(x.dtype))
+        scale = x.new_tensor(self.in_scale).view(1, 3, 1, 1)
+        shift = x.new_tensor(self.in_shift).view(1, 3, 1, 1)
+        return self.net(x * scale + shift)
 
 
 def build_rgb_backbone(config: ModelConfig | str) -> nn.Module:

@@ -144,15 +144,35 @@ def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
     return {**obj, "config": ModelConfig.from_dict(config), "diffusion": diffusion}
 
 
-def load_checkpoint(path: str | os.PathLike[str], device: torch.device | str = "cpu") -> torch.nn.Module:
-    """Build the network a weights file describes and load its weights (strict), in eval mode."""
+def network_from_checkpoint(ckpt: Mapping[str, Any], path: str | os.PathLike[str]) -> torch.nn.Module:
+    """The network a :func:`read_checkpoint` dict describes, holding its weights (strict), in eval mode, on the
+    device the weights were read onto.
+
+    The network is built on the meta device (no memory, no random init: the paper preset is 1.5 GB) and the
+    file's tensors are assigned in.
+
+    Raises:
+        ValueError: the weights do not fit the network the file's config describes (names ``path``).
+        RuntimeError: a tensor of the network is in no ``state_dict`` and so was never given values (a bug:
+            fixed constants must be plain Python numbers, not non-persistent buffers).
+    """
     from monodiff9d.model.network import MonoDiff9DNet
 
-    ckpt = read_checkpoint(path)
     with torch.device("meta"):
         model = MonoDiff9DNet(ckpt["config"])
-    model.load_state_dict(ckpt["model"], strict=True, assign=True)
-    return model.to(device).eval()
+    try:
+        model.load_state_dict(ckpt["model"], strict=True, assign=True)
+    except RuntimeError as e:
+        raise ValueError(f"{path}: the weights do not fit the network its config describes ({e})") from e
+    left = [name for name, t in (*model.named_parameters(), *model.named_buffers()) if t.is_meta]
+    if left:
+        raise RuntimeError(f"{path}: loaded, but {', '.join(left[:3])} hold no values (not in the state_dict)")
+    return model.eval()
+
+
+def load_checkpoint(path: str | os.PathLike[str], device: torch.device | str = "cpu") -> torch.nn.Module:
+    """Build the network a weights file describes and load its weights (strict), in eval mode."""
+    return network_from_checkpoint(read_checkpoint(path), path).to(device)
 
 
 def git_commit(path: str | os.PathLike[str] | None = None) -> str | None:
