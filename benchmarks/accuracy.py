@@ -480,7 +480,9 @@ def claims(records: list[dict]) -> str:
 def report(work: Path, args) -> str:
     records = load_records(work)
     plot(records, DOCS / "accuracy_steps.png", DOCS / "accuracy_hypotheses.png", DOCS / "accuracy_calibration.png")
-    atomic_write_text(DOCS / "accuracy.json", json.dumps({"train": TRAIN, "val": VAL, "records": records}, indent=1))
+    atomic_write_text(
+        DOCS / "accuracy.json", json.dumps({"train": TRAIN, "val": VAL, "records": records}, separators=(",", ":"))
+    )
     done = sorted({(r["name"], r["seed"]) for r in records})
     depth_rows = [
         (f"{kind}, {d} depth", f"{kind}-{d}", "default")
