@@ -573,7 +573,10 @@ def main() -> int:
     if args.tiny:
         TRAIN.update(scenes=2, frames=2)
         VAL.update(scenes=1, frames=2)
-    args.seeds = [int(s) for s in args.seeds.split(",")]
+    try:
+        args.seeds = [int(s) for s in args.seeds.split(",")]
+    except ValueError:
+        ap.error(f"--seeds: expected comma-separated integers, got {args.seeds!r}")
     names = [n for n in args.runs.split(",") if n]
     unknown = sorted(set(names) - set(RUNS))
     if unknown:
