@@ -289,8 +289,17 @@ def real_frame(pipe: MonoDiff9DPipeline, record: dict) -> dict:
 # report
 
 
+def read_record(path: Path) -> dict:
+    """One run's result file; a damaged one stops the script with a line naming it (results are written
+    atomically, so only an outside edit or a bad disk leaves one)."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise SystemExit(f"accuracy.py: {path}: not a readable result file ({e}); delete it to run it again") from e
+
+
 def load_records(work: Path) -> list[dict]:
-    return [json.loads(p.read_text()) for p in sorted((work / "results").glob("*.json"))]
+    return [read_record(p) for p in sorted((work / "results").glob("*.json"))]
 
 
 def summarise(records: list[dict], name: str, variant: str = "default", key: str = "aabb") -> dict | None:
@@ -596,7 +605,7 @@ def main() -> int:
     for seed in args.seeds:  # seed-major: one seed of every row first, so a partial suite covers every row
         for name in names:
             path = work / "results" / f"{name}-s{seed}.json"
-            record = json.loads(path.read_text()) if path.is_file() else None
+            record = read_record(path) if path.is_file() else None
             if record is not None and record["config"] != config_key(train_config(name, seed, work, args.steps)):
                 print(f"== {name} seed {seed}: made with another configuration; training again", flush=True)
                 record = None
