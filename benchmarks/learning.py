@@ -397,7 +397,9 @@ against 0.38 s at batch 32, measured alone), so in about the same CPU time ({ste
 their evaluations, {tiny["curve"][-1]["step"]} tiny_cnn steps take 4-6.5 minutes) the tiny_cnn run is far
 ahead. The compact preset keeps tiny_cnn for the CPU budget of the embedded default; with a GPU or a longer budget
 the ImageNet Lite0 start is the better choice (`model.rgb_backbone: efficientnet_lite0`,
-`rgb_backbone_init: imagenet`). Not measured: Lite0 for the full {tiny["curve"][-1]["step"]} steps (over an hour here).
+`rgb_backbone_init: imagenet`). Not measured here: Lite0 for the full {tiny["curve"][-1]["step"]} steps of this
+benchmark (over an hour here); the accuracy suite below does train it for 600 steps, with trained depth instead of
+sensor depth: see its Lite0 row.
 
 """
 
