@@ -228,7 +228,7 @@ def main() -> int:
     trees_desc = describe(SRC) + (f", baseline: {describe(args.baseline_src)}" if base else "")
     body = f"""## End-to-end latency of one frame (`benchmarks/end_to_end.py`)
 
-Machine: {machine()}, {trees_threads} torch threads; load average {load} at the end (other jobs share the machine).
+Machine: {machine()}, {trees_threads} torch threads; load average {load} at the end (its own workers included).
 Command: `.venv/bin/python {cmd}`; this tree: {trees_desc}.
 
 One 640x480 generated frame (val split, seed {SEED}) with 5 objects ({first["detections"]} found by the segmenter,

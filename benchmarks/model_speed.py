@@ -331,7 +331,7 @@ def main() -> int:
     sections = [
         f"""## Pose-estimation speed (`benchmarks/model_speed.py`)
 
-Machine: {machine()}, {threads} torch threads; load average {load} at the end (other jobs share the machine).
+Machine: {machine()}, {threads} torch threads; load average {load} at the end (its own workers included).
 Command: `.venv/bin/python {cmd}`; this tree: {trees}.
 
 Parameters (the official `DIFFUSION` has {OFFICIAL_NUM_PARAMETERS:,}: the paper preset lacks only its 124,416
