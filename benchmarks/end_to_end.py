@@ -33,7 +33,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))  # this tree's package, wherever it is installed
 sys.path.insert(0, str(Path(__file__).parent))
 from _docs import machine, update_section
-from model_speed import Worker, describe
+from model_speed import Worker, describe, run_main
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 SEED = 9  # the segmenter finds exactly the five objects of this scene
@@ -127,13 +127,28 @@ STAGES = ("segmentation", "depth", "crops + points", "encode", "sampling")
 
 def make_frame(tmp: Path) -> Path:
     code = (
-        "import sys\nfrom monodiff9d.data.synthetic import SynthConfig, generate\n"
+        # generate's own interrupt handling stops its worker processes; the parent reports the Ctrl-C
+        "import sys\n"
         "if __name__ == '__main__':\n"
-        f"    generate(sys.argv[1], SynthConfig(split='val', seed={SEED}, scenes=1, frames_per_scene=1, "
+        "    try:\n"
+        "        from monodiff9d.data.synthetic import SynthConfig, generate\n"
+        f"        generate(sys.argv[1], SynthConfig(split='val', seed={SEED}, scenes=1, frames_per_scene=1, "
         "objects=(5, 5)))\n"
+        "    except KeyboardInterrupt:\n"
+        "        sys.exit(130)\n"
     )
     env = {**os.environ, "PYTHONPATH": str(SRC)}
-    subprocess.run([sys.executable, "-c", code, str(tmp / "synth")], check=True, env=env)
+    args = [sys.executable, "-c", code, str(tmp / "synth")]
+    proc = subprocess.Popen(args, env=env)
+    try:
+        rc = proc.wait()
+    except KeyboardInterrupt:
+        # The same Ctrl-C reached the generator, which stops its own worker processes; subprocess.run would
+        # SIGKILL it after 0.25 s, in the middle of that, and leave a worker orphaned.
+        proc.wait()
+        raise
+    if rc:
+        raise subprocess.CalledProcessError(rc, args)
     return tmp / "synth" / "CAMERA" / "val" / "00000" / "0000_color.png"
 
 
@@ -159,6 +174,10 @@ def main() -> int:
     args = ap.parse_args()
     if args.baseline_src is not None and not (args.baseline_src / "monodiff9d").is_dir():
         ap.error(f"--baseline-src {args.baseline_src}: no monodiff9d package there (give a checkout's src/ folder)")
+    if args.repeats < 1:
+        ap.error(f"--repeats {args.repeats}: expected at least 1 frame per tree")
+    if args.threads < 0:
+        ap.error(f"--threads {args.threads}: expected 0 (torch's default) or a positive thread count")
     from monodiff9d.cli.weights import default_weight
 
     with tempfile.TemporaryDirectory() as tmp_dir:
@@ -258,4 +277,4 @@ what the first one allocated:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_main(main, "end_to_end.py"))

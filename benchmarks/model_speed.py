@@ -26,11 +26,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))  # this tree's package, wherever it is installed
@@ -84,6 +86,9 @@ class Worker:
 
     def __init__(self, code: str, src: Path, spec: dict):
         env = {**os.environ, "PYTHONPATH": str(src)}
+        # Ctrl-C reaches the whole process group: the worker then ends silently (the default action, not a
+        # KeyboardInterrupt traceback) and the parent reports the interrupt in one line (``run_main``).
+        code = "import signal\nsignal.signal(signal.SIGINT, signal.SIG_DFL)\n" + code
         self.proc = subprocess.Popen(
             [sys.executable, "-c", code, json.dumps(spec)],
             stdin=subprocess.PIPE,
@@ -285,6 +290,20 @@ def main() -> int:
     args = ap.parse_args()
     if args.baseline_src is not None and not (args.baseline_src / "monodiff9d").is_dir():
         ap.error(f"--baseline-src {args.baseline_src}: no monodiff9d package there (give a checkout's src/ folder)")
+    if args.repeats < 1:
+        ap.error(f"--repeats {args.repeats}: expected at least 1 timed call")
+    if not (math.isfinite(args.min_seconds) and args.min_seconds >= 0):
+        ap.error(f"--min-seconds {args.min_seconds}: expected a finite number of seconds, 0 or more")
+    if args.batch < 1:
+        ap.error(f"--batch {args.batch}: expected at least 1 object")
+    if args.threads < 0:
+        ap.error(f"--threads {args.threads}: expected 0 (torch's default) or a positive thread count")
+    from monodiff9d.model.config import PRESETS
+
+    unknown = [p for p in args.presets.split(",") if p not in PRESETS]
+    if unknown:
+        names = ", ".join(map(repr, unknown))
+        ap.error(f"--presets {args.presets}: unknown {names}; expected some of {sorted(PRESETS)}")
     base = args.baseline_src is not None
 
     rows, bf16_rows = [], []
@@ -402,5 +421,15 @@ size 1e-2 to 4e-2, rotation 4e-2 to 7e-2.
     return 0
 
 
+def run_main(main: Callable[[], int], name: str) -> int:
+    """Run a benchmark's ``main``; Ctrl-C is one line and exit 130, and the docs page is left as it was (each
+    section is written whole at the end, by ``_docs.update_section``)."""
+    try:
+        return main()
+    except KeyboardInterrupt:
+        print(f"{name}: interrupted; docs/benchmarks.md left unchanged", file=sys.stderr)
+        return 130
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_main(main, "model_speed.py"))

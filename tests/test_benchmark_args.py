@@ -1,0 +1,37 @@
+"""The speed benchmarks refuse a bad argument with one usage line naming it, before any timing starts and without
+touching ``docs/benchmarks.md`` (an empty median or a dead worker was a traceback before)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+CASES = [
+    ("model_speed.py", ["--repeats", "0"], "--repeats 0: expected at least 1"),
+    ("model_speed.py", ["--min-seconds", "nan"], "--min-seconds nan: expected a finite number"),
+    ("model_speed.py", ["--batch", "0"], "--batch 0: expected at least 1 object"),
+    ("model_speed.py", ["--threads", "-1"], "--threads -1: expected 0"),
+    ("model_speed.py", ["--presets", "paper,bogus"], "unknown 'bogus'; expected some of ['compact', 'paper']"),
+    ("end_to_end.py", ["--repeats", "0"], "--repeats 0: expected at least 1 frame"),
+    ("end_to_end.py", ["--threads", "-1"], "--threads -1: expected 0"),
+    ("end_to_end.py", ["--baseline-src", "no/such/dir"], "no monodiff9d package there"),
+]
+
+
+@pytest.mark.parametrize(("script", "args", "message"), CASES, ids=[f"{s}:{a[0]}" for s, a, _ in CASES])
+def test_bad_argument_is_one_usage_line(script, args, message):
+    docs = ROOT / "docs" / "benchmarks.md"
+    before = docs.read_bytes()
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / script), *args, "--no-write"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 2, res.stderr
+    assert message in res.stderr
+    assert "Traceback" not in res.stderr
+    assert docs.read_bytes() == before
