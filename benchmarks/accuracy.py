@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -590,13 +591,20 @@ def main() -> int:
     unknown = sorted(set(names) - set(RUNS))
     if unknown:
         ap.error(f"--runs: unknown {unknown}; expected some of {list(RUNS)}")
+    if not (math.isfinite(args.budget_minutes) and args.budget_minutes >= 0):
+        ap.error(f"--budget-minutes {args.budget_minutes}: expected a finite number of minutes, 0 or more")
+    if args.steps is not None and args.steps < 1:
+        ap.error(f"--steps {args.steps}: expected at least 1 training step")
     work = args.work
-    (work / "results").mkdir(parents=True, exist_ok=True)
     if args.report:
+        # an empty (or mistyped) work folder would otherwise replace the docs' tables with empty ones
+        if not any((work / "results").glob("*.json")):
+            ap.error(f"--work {work}: no finished runs in {work / 'results'} (run the suite without --report first)")
         body = report(work, args)
         update_section("accuracy", body)
         print(body)
         return 0
+    (work / "results").mkdir(parents=True, exist_ok=True)
     for name in names:  # every configuration is checked before hours of work start, not when its turn comes
         train_config(name, args.seeds[0], work, args.steps)
     prepare_data(work / "data")

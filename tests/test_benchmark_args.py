@@ -1,5 +1,6 @@
-"""The speed benchmarks refuse a bad argument with one usage line naming it, before any timing starts and without
-touching ``docs/benchmarks.md`` (an empty median or a dead worker was a traceback before)."""
+"""The benchmarks refuse a bad argument with one usage line naming it, before any work starts and without touching
+``docs/benchmarks.md`` (an empty median or a dead worker was a traceback before; ``accuracy.py --report`` on an
+empty work folder replaced the docs' accuracy tables with empty ones)."""
 
 import subprocess
 import sys
@@ -18,15 +19,19 @@ CASES = [
     ("end_to_end.py", ["--repeats", "0"], "--repeats 0: expected at least 1 frame"),
     ("end_to_end.py", ["--threads", "-1"], "--threads -1: expected 0"),
     ("end_to_end.py", ["--baseline-src", "no/such/dir"], "no monodiff9d package there"),
+    ("accuracy.py", ["--budget-minutes", "nan"], "--budget-minutes nan: expected a finite number"),
+    ("accuracy.py", ["--steps", "0"], "--steps 0: expected at least 1 training step"),
 ]
 
 
 @pytest.mark.parametrize(("script", "args", "message"), CASES, ids=[f"{s}:{a[0]}" for s, a, _ in CASES])
-def test_bad_argument_is_one_usage_line(script, args, message):
+def test_bad_argument_is_one_usage_line(script, args, message, tmp_path):
     docs = ROOT / "docs" / "benchmarks.md"
     before = docs.read_bytes()
+    # accuracy.py has no --no-write; its work folder is a temporary one, so a regression cannot train in the repo
+    extra = ["--work", str(tmp_path / "work")] if script == "accuracy.py" else ["--no-write"]
     res = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / script), *args, "--no-write"],
+        [sys.executable, str(ROOT / "benchmarks" / script), *args, *extra],
         capture_output=True,
         text=True,
         timeout=120,
@@ -35,3 +40,20 @@ def test_bad_argument_is_one_usage_line(script, args, message):
     assert message in res.stderr
     assert "Traceback" not in res.stderr
     assert docs.read_bytes() == before
+    assert not (tmp_path / "work").exists()
+
+
+def test_accuracy_report_needs_finished_runs(tmp_path):
+    docs = ROOT / "docs" / "benchmarks.md"
+    before = docs.read_bytes()
+    work = tmp_path / "no_runs"
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "accuracy.py"), "--work", str(work), "--report"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert res.returncode == 2, res.stderr
+    assert f"--work {work}: no finished runs" in res.stderr
+    assert docs.read_bytes() == before
+    assert not work.exists()
