@@ -1,10 +1,13 @@
-"""Write one benchmark's section of docs/benchmarks.md, leaving the other sections alone."""
+"""What the benchmark scripts share: writing one section of docs/benchmarks.md (leaving the others alone), and
+running a script or a child process so that Ctrl-C ends it in one line."""
 
 from __future__ import annotations
 
 import platform
 import re
 import statistics
+import subprocess
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -50,3 +53,29 @@ def median_time(fn: Callable[[], object], repeats: int) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
+
+
+def run_main(main: Callable[[], int], name: str, kept: str = "docs/benchmarks.md left unchanged") -> int:
+    """Run a benchmark script's ``main``. Ctrl-C (or a training run's SIGTERM) is one line saying what was kept,
+    and the shell's exit code 128 + the signal; nothing is half written, as every docs section and result file is
+    written whole (atomically)."""
+    try:
+        return main()
+    except KeyboardInterrupt as e:  # monodiff9d's Interrupted is one, with the signal and what was saved
+        print(f"{name}: {str(e) or 'interrupted'}; {kept}", file=sys.stderr)
+        return getattr(e, "exit_code", 130)
+
+
+def run_child(args: list[str], env: dict[str, str] | None = None) -> None:
+    """``subprocess.run(args, check=True)``, except on Ctrl-C: the same signal reached the child (a ``monodiff9d``
+    command, which stops its own workers and removes what it left half done), so wait for it to finish that.
+    ``subprocess.run`` would SIGKILL it 0.25 s after the Ctrl-C, in the middle of its clean-up, and leave its
+    worker processes orphaned."""
+    proc = subprocess.Popen(args, env=env)
+    try:
+        rc = proc.wait()
+    except KeyboardInterrupt:
+        proc.wait()
+        raise
+    if rc:
+        raise subprocess.CalledProcessError(rc, args)

@@ -39,7 +39,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _docs import machine, update_section
+from _docs import machine, run_child, run_main, update_section
 from monodiff9d.data.io import atomic_write_text
 from monodiff9d.data.loaders import TestDataset, make_test_loader
 from monodiff9d.data.nocs import nocs_frames
@@ -47,6 +47,7 @@ from monodiff9d.data.sources import DepthFile, GroundTruthMasks, SensorDepth
 from monodiff9d.evaluation.metrics import evaluate
 from monodiff9d.pipeline import MonoDiff9DPipeline, frame_results
 from monodiff9d.training.config import load_config
+from monodiff9d.training.interrupt import stop_on_signals
 from monodiff9d.training.trainer import Trainer
 
 REPO = Path(__file__).resolve().parents[1]
@@ -102,7 +103,7 @@ VARIANTS: dict[str, tuple[dict, int | None, int | None]] = {
 
 def cli(*args: str) -> None:
     """A ``monodiff9d`` command in a child process (rendering loads Mesa's LLVM, which clashes with triton here)."""
-    subprocess.run([sys.executable, "-m", "monodiff9d.cli.main", *args], check=True)
+    run_child([sys.executable, "-m", "monodiff9d.cli.main", *args])
 
 
 def prepare_data(root: Path) -> None:
@@ -207,7 +208,10 @@ def run_one(name: str, seed: int, work: Path, steps: int | None) -> dict:
     t0 = time.perf_counter()
     trainer = Trainer(cfg, resume=resume)
     resumed_at = trainer.step
-    trainer.fit()
+    # as `monodiff9d train` does: Ctrl-C (or SIGTERM) checkpoints the step it ends on and raises
+    # TrainingInterrupted, so the next part resumes from that step, not from the last periodic checkpoint
+    with stop_on_signals() as stop:
+        trainer.fit(stop=stop)
     train_s = time.perf_counter() - t0
     weights = Path(cfg.out_dir) / "model.pt"
     # the last logged loss of the whole run (fit() returns only the steps of this part when resumed)
@@ -639,4 +643,4 @@ def main() -> int:
 
 if __name__ == "__main__":
     os.environ.setdefault("PYTHONUNBUFFERED", "1")
-    raise SystemExit(main())
+    raise SystemExit(run_main(main, "accuracy.py", "finished runs and checkpoints are kept: the same command resumes"))

@@ -25,15 +25,14 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))  # this tree's package, wherever it is installed
 sys.path.insert(0, str(Path(__file__).parent))
-from _docs import machine, update_section
-from model_speed import Worker, describe, run_main
+from _docs import machine, run_child, run_main, update_section
+from model_speed import Worker, describe
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 SEED = 9  # the segmenter finds exactly the five objects of this scene
@@ -138,17 +137,7 @@ def make_frame(tmp: Path) -> Path:
         "        sys.exit(130)\n"
     )
     env = {**os.environ, "PYTHONPATH": str(SRC)}
-    args = [sys.executable, "-c", code, str(tmp / "synth")]
-    proc = subprocess.Popen(args, env=env)
-    try:
-        rc = proc.wait()
-    except KeyboardInterrupt:
-        # The same Ctrl-C reached the generator, which stops its own worker processes; subprocess.run would
-        # SIGKILL it after 0.25 s, in the middle of that, and leave a worker orphaned.
-        proc.wait()
-        raise
-    if rc:
-        raise subprocess.CalledProcessError(rc, args)
+    run_child([sys.executable, "-c", code, str(tmp / "synth")], env=env)
     return tmp / "synth" / "CAMERA" / "val" / "00000" / "0000_color.png"
 
 

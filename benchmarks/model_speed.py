@@ -32,12 +32,11 @@ import statistics
 import subprocess
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))  # this tree's package, wherever it is installed
 sys.path.insert(0, str(Path(__file__).parent))
-from _docs import machine, update_section
+from _docs import machine, run_main, update_section
 from monodiff9d.model.official import OFFICIAL_NUM_PARAMETERS
 
 SRC = Path(__file__).resolve().parents[1] / "src"
@@ -419,16 +418,6 @@ size 1e-2 to 4e-2, rotation 4e-2 to 7e-2.
     if not args.no_write:
         update_section("model", body)
     return 0
-
-
-def run_main(main: Callable[[], int], name: str) -> int:
-    """Run a benchmark's ``main``; Ctrl-C is one line and exit 130, and the docs page is left as it was (each
-    section is written whole at the end, by ``_docs.update_section``)."""
-    try:
-        return main()
-    except KeyboardInterrupt:
-        print(f"{name}: interrupted; docs/benchmarks.md left unchanged", file=sys.stderr)
-        return 130
 
 
 if __name__ == "__main__":

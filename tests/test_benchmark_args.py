@@ -21,6 +21,7 @@ CASES = [
     ("end_to_end.py", ["--baseline-src", "no/such/dir"], "no monodiff9d package there"),
     ("accuracy.py", ["--budget-minutes", "nan"], "--budget-minutes nan: expected a finite number"),
     ("accuracy.py", ["--steps", "0"], "--steps 0: expected at least 1 training step"),
+    ("accuracy.py", ["--report"], "no finished runs in"),
 ]
 
 
@@ -28,7 +29,8 @@ CASES = [
 def test_bad_argument_is_one_usage_line(script, args, message, tmp_path):
     docs = ROOT / "docs" / "benchmarks.md"
     before = docs.read_bytes()
-    # accuracy.py has no --no-write; its work folder is a temporary one, so a regression cannot train in the repo
+    # accuracy.py has no --no-write; its work folder is a temporary, empty one, so a regression cannot train in
+    # the repo, and --report finds no finished runs there
     extra = ["--work", str(tmp_path / "work")] if script == "accuracy.py" else ["--no-write"]
     res = subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / script), *args, *extra],
@@ -41,19 +43,3 @@ def test_bad_argument_is_one_usage_line(script, args, message, tmp_path):
     assert "Traceback" not in res.stderr
     assert docs.read_bytes() == before
     assert not (tmp_path / "work").exists()
-
-
-def test_accuracy_report_needs_finished_runs(tmp_path):
-    docs = ROOT / "docs" / "benchmarks.md"
-    before = docs.read_bytes()
-    work = tmp_path / "no_runs"
-    res = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "accuracy.py"), "--work", str(work), "--report"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert res.returncode == 2, res.stderr
-    assert f"--work {work}: no finished runs" in res.stderr
-    assert docs.read_bytes() == before
-    assert not work.exists()
