@@ -206,7 +206,13 @@ def run_one(name: str, seed: int, work: Path, steps: int | None) -> dict:
     last = Path(cfg.out_dir) / "checkpoints" / "last.pt"
     resume = last if last.is_file() else None
     t0 = time.perf_counter()
-    trainer = Trainer(cfg, resume=resume)
+    try:
+        trainer = Trainer(cfg, resume=resume)
+    except (OSError, ValueError) as e:
+        if resume is None:
+            raise
+        # the checkpoints are written atomically, so only an outside edit or a bad disk damages one
+        raise SystemExit(f"accuracy.py: {e}; delete {last.parent} to train this run from the start") from e
     resumed_at = trainer.step
     # as `monodiff9d train` does: Ctrl-C (or SIGTERM) checkpoints the step it ends on and raises
     # TrainingInterrupted, so the next part resumes from that step, not from the last periodic checkpoint
