@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from monodiff9d.data.io import atomic_write_text
+from monodiff9d.io import atomic_write_text
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
 HEADER = (

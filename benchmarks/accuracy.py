@@ -15,7 +15,7 @@ Setting (the same for every row unless the row says otherwise):
   32, one LR triangle 1e-5..1e-3), trained by ``Trainer.fit()`` with the real DataLoader and augmentations;
   three training seeds per configuration (the seed of initialisation, batches and augmentation);
 * depth, for training and test alike: ``sensor`` (the rendered depth: the RGB-D upper bound), ``simlvm`` (the
-  sensor depth corrupted like a monocular estimate, :mod:`monodiff9d.perception.depth_simulated`, 10-20 cm
+  sensor depth corrupted like a monocular estimate, :mod:`monodiff9d.perception.depth.simulated`, 10-20 cm
   object error) or ``trained`` (the release monocular depth network ``weights/depth_net.pt`` on the colour
   image: the paper's setting, an RGB-only pipeline); both precomputed once per frame with ``depth precompute``,
   as the paper precomputes DINOv2 depth;
@@ -40,15 +40,15 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _docs import machine, run_child, run_main, update_section
-from monodiff9d.data.io import atomic_write_text
 from monodiff9d.data.loaders import TestDataset, make_test_loader
 from monodiff9d.data.nocs import nocs_frames
 from monodiff9d.data.sources import DepthFile, GroundTruthMasks, SensorDepth
 from monodiff9d.evaluation.metrics import evaluate
+from monodiff9d.io import atomic_write_text
 from monodiff9d.pipeline import MonoDiff9DPipeline, frame_results
 from monodiff9d.training.config import load_config
 from monodiff9d.training.interrupt import stop_on_signals
-from monodiff9d.training.trainer import Trainer
+from monodiff9d.training.pose import Trainer
 
 REPO = Path(__file__).resolve().parents[1]
 DOCS = REPO / "docs"

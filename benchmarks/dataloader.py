@@ -51,7 +51,7 @@ def fed_check(datasets, steps: int, preset: str) -> dict:
     """Time the real training step (:meth:`Trainer.train_step`, ``preset`` network) fed by 2 workers."""
     from monodiff9d.model.config import ModelConfig
     from monodiff9d.training.config import DataConfig, TrainConfig
-    from monodiff9d.training.trainer import Trainer
+    from monodiff9d.training.pose import Trainer
 
     with tempfile.TemporaryDirectory() as out:
         cfg = TrainConfig(

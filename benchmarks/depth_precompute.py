@@ -6,12 +6,12 @@
         --device cuda --batch-sizes 1,8 --root /data/NOCS --splits Real/test --max-frames 200 --measure-error
 
 Data: freshly generated synthetic scenes (``monodiff9d synth`` in a child process, 640x480, CAMERA25
-camera) unless ``--root`` names a NOCS-layout root. Timed: :func:`monodiff9d.perception.precompute.
+camera) unless ``--root`` names a NOCS-layout root. Timed: :func:`monodiff9d.perception.depth.precompute.
 precompute_depth` writing every frame (colour PNG decode, the backend, the atomic ``.npy`` write) for each
 batch size, a resume pass over the finished files (the skip check), and on generated scenes the whole
 ``monodiff9d depth precompute`` command in a fresh process (start-up and imports included).
 ``--measure-error``: the mean/median absolute depth error of the object points against the sensor depth
-under the ground-truth masks (:func:`monodiff9d.perception.depth_eval.object_depth_error`).
+under the ground-truth masks (:func:`monodiff9d.perception.depth.evaluate.object_depth_error`).
 
 The benchmark's files use the suffix ``bench_<suffix>`` and are removed afterwards (``--keep`` keeps them).
 Writes the ``depth_precompute`` section of docs/benchmarks.md (``--no-write``: print only).
@@ -29,8 +29,8 @@ import time
 from pathlib import Path
 
 from monodiff9d import perception
-from monodiff9d.perception.depth_eval import object_depth_error
-from monodiff9d.perception.precompute import default_suffix, parse_split, precompute_depth, split_frames
+from monodiff9d.perception.depth.evaluate import object_depth_error
+from monodiff9d.perception.depth.precompute import default_suffix, parse_split, precompute_depth, split_frames
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _docs import machine, update_section

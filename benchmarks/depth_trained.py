@@ -10,7 +10,7 @@ Run: ``.venv/bin/python benchmarks/depth_trained.py [--config configs/depth.yaml
 * Model: ``--checkpoint`` when given; else ``<out_dir>/depth_net.pt`` when it was trained with this very config
   for all of ``max_steps``; else the config is trained (``DepthTrainer``, resuming ``<out_dir>/checkpoints/last.pt``
   when it belongs to the same network), about 15-23 minutes on a 2-core CPU for configs/depth.yaml (an estimate).
-* Scores (:func:`monodiff9d.perception.depth_training.evaluate_depth`, at 640x480, against the sensor depth): AbsRel,
+* Scores (:func:`monodiff9d.training.depth.evaluate_depth`, at 640x480, against the sensor depth): AbsRel,
   RMSE (m), the mean |error| of the object pixels under the ground-truth masks (cm) and the median scale ratio
   (estimate / sensor), on every frame of the held-out val split (another seed than the training split), on a
   spread-out subset of the training frames (the gap shows over-fitting), and on the one REAL275 test frame of
@@ -33,9 +33,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from _docs import DOCS, machine, median_time, update_section
 from monodiff9d.data.nocs import nocs_frames
-from monodiff9d.model.checkpoint import safe_torch_load
-from monodiff9d.perception.depth_trained import SyntheticTrainedDepth
-from monodiff9d.perception.depth_training import (
+from monodiff9d.io import safe_torch_load
+from monodiff9d.perception.depth.trained import SyntheticTrainedDepth
+from monodiff9d.training.depth import (
     WEIGHTS_NAME,
     DepthMetrics,
     DepthTrainConfig,

@@ -7,7 +7,7 @@ The frame is a generated scene (``monodiff9d synth``, val split, seed 9, one sce
 camera), made in a child process in a temporary folder. It goes through :class:`~monodiff9d.pipeline.MonoDiff9DPipeline`
 with the embedded defaults of ``monodiff9d predict``: the ``synthetic-trained`` segmenter and depth network of
 ``weights/`` (:func:`monodiff9d.cli.weights.default_weight`) and a ``compact`` pose network (random weights, seed 0,
-saved with :func:`~monodiff9d.model.checkpoint.save_checkpoint` and loaded by ``from_pretrained``: speed does not
+saved with :func:`~monodiff9d.model.weights.save_checkpoint` and loaded by ``from_pretrained``: speed does not
 depend on the values), sampled with the ``paper`` diffusion preset (S = 2 DDIM steps, one hypothesis).
 
 Stages, timed one after the other as ``MonoDiff9DPipeline.__call__`` runs them: segmentation (``segmenter(rgb)``),
@@ -40,7 +40,7 @@ SEED = 9  # the segmenter finds exactly the five objects of this scene
 WORKER = r"""
 import json, os, sys, time
 import torch
-from monodiff9d.data.io import read_color
+from monodiff9d.data.codecs import read_color
 from monodiff9d.data.loaders import collate_frames, frame_samples
 from monodiff9d.data.sources import Detection
 from monodiff9d.geometry.camera import CAMERA25
@@ -145,9 +145,9 @@ def make_checkpoint(path: Path) -> Path:
     import torch
 
     from monodiff9d.diffusion.config import preset as diffusion_preset
-    from monodiff9d.model.checkpoint import save_checkpoint
     from monodiff9d.model.config import ModelConfig
     from monodiff9d.model.network import MonoDiff9DNet
+    from monodiff9d.model.weights import save_checkpoint
 
     torch.manual_seed(0)
     save_checkpoint(path, MonoDiff9DNet(ModelConfig.preset("compact")), diffusion=diffusion_preset("paper").to_dict())

@@ -31,14 +31,15 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _docs import machine, update_section
-from monodiff9d.data.io import atomic_write_text
 from monodiff9d.data.loaders import TestDataset, make_test_loader
 from monodiff9d.data.nocs import nocs_frames
 from monodiff9d.data.sources import GroundTruthMasks
+from monodiff9d.data.subsets import spread_subset
 from monodiff9d.diffusion.config import preset as diffusion_preset
+from monodiff9d.io import atomic_write_text
 from monodiff9d.model.config import ModelConfig
 from monodiff9d.training.config import DataConfig, OptimConfig, TrainConfig
-from monodiff9d.training.trainer import Trainer, spread_subset
+from monodiff9d.training.pose import Trainer
 from monodiff9d.training.validate import validate
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"

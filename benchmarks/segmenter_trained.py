@@ -9,7 +9,7 @@ writes the ``segmenter_trained`` section of docs/benchmarks.md.
    renderer's Mesa LLVM must not share a process with torchvision.ops).
 2. Training: ``SegmenterTrainer.fit()`` with the config (resumed from ``out_dir/checkpoints/last.pt``
    when present), unless ``--checkpoint`` names a model to score instead.
-3. Scores (:mod:`monodiff9d.perception.mask_eval`, class-aware, masks at IoU 0.5): mask AP50 over
+3. Scores (:mod:`monodiff9d.perception.segment.evaluate`, class-aware, masks at IoU 0.5): mask AP50 over
    every detection above 0.05, recall50 over the detections with score >= 0.5 (the segmenter's
    default operating point), on every frame of the held-out split and on the one REAL275 frame in
    ``--real-root`` (one real frame, sim-to-real), where the NOCS Mask R-CNN's published detections
@@ -33,9 +33,9 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _docs import machine, median_time, update_section
 from monodiff9d.data.nocs import nocs_frames, read_mrcnn, results_path, split_model_extents
 from monodiff9d.perception import Instance
-from monodiff9d.perception.mask_eval import MaskEvaluation, evaluate_masks, ground_truth_instances, mask_iou
-from monodiff9d.perception.segment_trained import SyntheticTrainedSegmenter
-from monodiff9d.perception.segmenter_training import SegmenterTrainer, load_segmenter_config
+from monodiff9d.perception.segment.evaluate import MaskEvaluation, evaluate_masks, ground_truth_instances, mask_iou
+from monodiff9d.perception.segment.trained import SyntheticTrainedSegmenter
+from monodiff9d.training.segmenter import SegmenterTrainer, load_segmenter_config
 
 REPO = Path(__file__).resolve().parents[1]
 CATEGORY_ORDER = ("bottle", "bowl", "camera", "can", "laptop", "mug")

@@ -20,7 +20,7 @@ import numpy as np
 from PIL import Image
 
 from monodiff9d.data.categories import CATEGORIES
-from monodiff9d.data.io import read_color, read_depth, read_mask, read_meta
+from monodiff9d.data.codecs import read_color, read_depth, read_mask, read_meta
 from monodiff9d.data.synthetic import SynthConfig, generate
 
 sys.path.insert(0, str(Path(__file__).parent))

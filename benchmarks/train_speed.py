@@ -34,7 +34,7 @@ SAME = "same recipe: compact, paper diffusion, 2 workers"
 RUN = r"""
 import json, sys, time
 from monodiff9d.training.config import TrainConfig
-from monodiff9d.training.trainer import Trainer
+from monodiff9d.training.pose import Trainer
 spec = json.loads(sys.argv[1])
 times = []
 class Bar:

@@ -40,7 +40,7 @@ def tiny_net():
 def tiny_weights(tmp_path_factory) -> Path:
     """A weights file of the tiny network with the x0 diffusion preset, as ``train`` exports it."""
     from monodiff9d.diffusion.config import preset
-    from monodiff9d.model.checkpoint import save_checkpoint
+    from monodiff9d.model.weights import save_checkpoint
 
     path = tmp_path_factory.mktemp("weights") / "model.pt"
     save_checkpoint(path, tiny_pose_net(), diffusion=preset("x0").to_dict(), provenance={"steps": 0})

@@ -17,8 +17,8 @@ from monodiff9d.data.sources import GroundTruthMasks, MrcnnMasks, SensorDepth
 from monodiff9d.diffusion.config import preset as diffusion_preset
 from monodiff9d.geometry.camera import REAL275
 from monodiff9d.geometry.rotations import project_to_so3
-from monodiff9d.model.checkpoint import read_checkpoint, save_checkpoint
 from monodiff9d.model.config import RGB_BACKBONES
+from monodiff9d.model.weights import read_checkpoint, save_checkpoint
 from monodiff9d.perception.base import Instance
 from monodiff9d.pipeline import MonoDiff9DPipeline, ObjectPredictions, as_intrinsics, frame_results
 

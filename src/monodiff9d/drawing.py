@@ -35,10 +35,10 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from monodiff9d.data.categories import CATEGORIES, category
-from monodiff9d.data.io import atomic_write_bytes
-from monodiff9d.data.io import encode_png as _encode_png
+from monodiff9d.data.codecs import encode_png as _encode_png
 from monodiff9d.geometry.boxes import box_corners
 from monodiff9d.geometry.camera import Intrinsics
+from monodiff9d.io import atomic_write_bytes
 
 # Edges whose both ends are nearer than this (metres along the optical axis) are not drawn; an edge
 # crossing it is cut where it crosses. Keeps projections finite and on the right side of the camera.
@@ -643,7 +643,7 @@ def encode_png(image: np.ndarray) -> bytes:
 
 
 def save_png(path: str | os.PathLike[str], image: np.ndarray) -> Path:
-    """Write an (H, W, 3) uint8 RGB array as a PNG atomically (:func:`~monodiff9d.data.io.atomic_write_bytes`).
+    """Write an (H, W, 3) uint8 RGB array as a PNG atomically (:func:`~monodiff9d.io.atomic_write_bytes`).
 
     Equal arrays give byte-identical files. Returns ``path`` as a :class:`~pathlib.Path`; raises
     ``ValueError`` if ``image`` is not (H, W, 3) uint8.

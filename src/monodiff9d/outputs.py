@@ -74,7 +74,7 @@ def check_output_dir(path: str | os.PathLike[str], *, force: bool, flag: str = "
 
 
 def _mark(path: Path, command: str) -> None:
-    from monodiff9d.data.io import atomic_write_text
+    from monodiff9d.io import atomic_write_text
 
     atomic_write_text(path / MARKER, f"written by monodiff9d {command}\n")
 

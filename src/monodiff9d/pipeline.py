@@ -35,7 +35,7 @@ import torch
 
 from monodiff9d.data.batch import ObjectBatch
 from monodiff9d.data.categories import category as category_info
-from monodiff9d.data.io import read_color
+from monodiff9d.data.codecs import read_color
 from monodiff9d.data.loaders import DEFAULT_SAMPLE, FrameBatch, collate_frames, frame_samples
 from monodiff9d.data.samples import SampleConfig
 from monodiff9d.data.sources import Detection
@@ -341,7 +341,7 @@ class MonoDiff9DPipeline:
         without one (an older weights file) samples with the ``paper`` preset, the official sampler.
         ``device``: None picks CUDA when available, else the CPU. Other keywords go to the constructor.
         """
-        from monodiff9d.model.checkpoint import network_from_checkpoint, read_checkpoint
+        from monodiff9d.model.weights import network_from_checkpoint, read_checkpoint
 
         ck = read_checkpoint(checkpoint)
         if diffusion is None:
@@ -610,7 +610,7 @@ def save_pose_json(path: str | os.PathLike[str], output: PoseOutput, extra: Mapp
     """Write ``output.to_dict()`` (plus ``extra``) as JSON, atomically."""
     import json
 
-    from monodiff9d.data.io import atomic_write_text
+    from monodiff9d.io import atomic_write_text
 
     d = {**output.to_dict(), **dict(extra or {})}
     atomic_write_text(path, json.dumps(d, indent=1))

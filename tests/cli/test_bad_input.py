@@ -96,7 +96,7 @@ def inputs(real275_dir, tiny_weights, tmp_path_factory) -> Inputs:
 
 
 def _load(path: Path) -> dict:
-    from monodiff9d.data.io import load_pickle
+    from monodiff9d.io import load_pickle
 
     return dict(load_pickle(path))
 

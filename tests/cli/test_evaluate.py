@@ -90,7 +90,7 @@ def test_predict_on_a_generated_frame(synth_val, tiny_weights, tmp_path, capsys)
     """predict on a generated image with its own depth PNG and instance PNG: one pose per listed instance."""
     import numpy as np
 
-    from monodiff9d.data.io import read_color, read_mask, read_meta
+    from monodiff9d.data.codecs import read_color, read_mask, read_meta
 
     color = sorted(synth_val.glob("CAMERA/val/*/*_color.png"))[0]
     stem = str(color).removesuffix("_color.png")

@@ -10,7 +10,7 @@ import pytest
 from PIL import Image
 
 from monodiff9d.cli.main import main
-from monodiff9d.data.io import read_color, read_mask, read_meta
+from monodiff9d.data.codecs import read_color, read_mask, read_meta
 
 FRAME = "Real/test/scene_4/0004"
 

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from monodiff9d.data.io import save_pickle
 from monodiff9d.geometry.rotations import random_rotations
+from monodiff9d.io import save_pickle
 
 
 @pytest.fixture(scope="session")

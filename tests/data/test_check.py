@@ -76,7 +76,7 @@ def test_cli_ok_env_root_and_bad_arguments(real275_dir, monkeypatch, capsys, tmp
 
 
 def test_labels_without_sizes_are_completed_from_the_model_points(real275_dir, tmp_path):
-    from monodiff9d.data.io import load_pickle, save_pickle
+    from monodiff9d.io import load_pickle, save_pickle
 
     shutil.copytree(real275_dir, tmp_path / "root")
     label = tmp_path / "root/Real/test/scene_4/0004_label.pkl"

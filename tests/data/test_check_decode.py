@@ -18,7 +18,7 @@ from PIL import Image
 from monodiff9d.cli import data as data_cli
 from monodiff9d.cli.main import main
 from monodiff9d.data.check import QUICK_FRAMES, check_root, sample_indices
-from monodiff9d.data.io import load_pickle, save_pickle
+from monodiff9d.io import load_pickle, save_pickle
 
 FRAME = "Real/test/scene_4/0004"
 MRCNN = "mrcnn_results/real_test/results_test_scene_4_0004.pkl"

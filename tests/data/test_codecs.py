@@ -1,4 +1,4 @@
-"""Image, depth and text codecs of data.io: the real REAL275 files, and each bad input's error."""
+"""Image, depth and text codecs of data.codecs: the real REAL275 files, and each bad input's error."""
 
 from __future__ import annotations
 
@@ -8,15 +8,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from monodiff9d.data.io import (
-    read_color,
-    read_coord,
-    read_depth,
-    read_depth_array,
-    read_json,
-    read_mask,
-    read_meta,
-)
+from monodiff9d.data.codecs import read_color, read_coord, read_depth, read_depth_array, read_mask, read_meta
+from monodiff9d.io import read_json
 
 FRAME = "Real/test/scene_4/0004"
 

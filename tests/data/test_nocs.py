@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from monodiff9d.data.frames import DATA_ENV, resolve_root
-from monodiff9d.data.io import load_pickle, save_pickle
 from monodiff9d.data.nocs import (
     NocsFrameRef,
     discover_frames,
@@ -22,6 +21,7 @@ from monodiff9d.data.nocs import (
     results_path,
 )
 from monodiff9d.geometry.camera import REAL275
+from monodiff9d.io import load_pickle, save_pickle
 
 LABEL = "Real/test/scene_4/0004_label.pkl"
 

@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from monodiff9d.data.check import draw_crop_figure
-from monodiff9d.data.io import atomic_write_bytes
 from monodiff9d.data.loaders import TestDataset, TrainingDataset
 from monodiff9d.data.nocs import nocs_frames
 from monodiff9d.data.samples import (
@@ -26,6 +25,7 @@ from monodiff9d.data.samples import (
 )
 from monodiff9d.data.sources import GroundTruthMasks, MrcnnMasks
 from monodiff9d.geometry.camera import REAL275, backproject, backproject_pixels
+from monodiff9d.io import atomic_write_bytes
 
 DOCS = Path(__file__).resolve().parents[2] / "docs"
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from monodiff9d.data import wild6d as wild6d_mod
-from monodiff9d.data.io import save_pickle
 from monodiff9d.data.loaders import TestDataset, collate_frames
 from monodiff9d.data.sources import GroundTruthMasks
 from monodiff9d.data.wild6d import parse_list_line, read_metadata_K, wild6d_frames
+from monodiff9d.io import save_pickle
 
 
 def test_frames_paths_and_camera(wild6d):

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from monodiff9d.data.io import load_pickle
 from monodiff9d.evaluation.metrics import evaluate
 from monodiff9d.evaluation.results import ImageResult
 from monodiff9d.geometry.rotations import rotation_about_axis
+from monodiff9d.io import load_pickle
 
 
 @pytest.fixture(scope="module")

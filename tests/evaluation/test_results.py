@@ -7,8 +7,8 @@ import pickle
 import numpy as np
 import pytest
 
-from monodiff9d.data.io import UnsafePickleError
 from monodiff9d.evaluation.results import ImageResult, load_results_dir, save_results_dir
+from monodiff9d.io import UnsafePickleError
 
 
 def _valid():

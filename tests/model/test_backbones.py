@@ -24,6 +24,7 @@ from monodiff9d.data.categories import CATEGORIES
 from monodiff9d.data.nocs import nocs_frames
 from monodiff9d.data.samples import crop_object, normalize_rgb, resize_bilinear, square_crop_window
 from monodiff9d.data.sources import GroundTruthMasks
+from monodiff9d.io import safe_torch_load
 from monodiff9d.model import backbones
 from monodiff9d.model.backbones import (
     EfficientNetLite0,
@@ -32,7 +33,6 @@ from monodiff9d.model.backbones import (
     load_pretrained_backbone,
     packaged_lite0_weights,
 )
-from monodiff9d.model.checkpoint import safe_torch_load
 from monodiff9d.model.config import BACKBONE_WIDTH, RGB_BACKBONES, ModelConfig
 from monodiff9d.model.network import MonoDiff9DNet
 from monodiff9d.model.pose import POSE_DIM

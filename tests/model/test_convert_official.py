@@ -11,9 +11,9 @@ import torch
 import monodiff9d
 from monodiff9d.cli import convert_official
 from monodiff9d.model import official as O
-from monodiff9d.model.checkpoint import FORMAT, load_checkpoint, read_checkpoint, save_checkpoint
 from monodiff9d.model.config import ModelConfig
 from monodiff9d.model.network import MonoDiff9DNet
+from monodiff9d.model.weights import FORMAT, load_checkpoint, read_checkpoint, save_checkpoint
 
 
 def parse(argv: list[str]) -> argparse.Namespace:
@@ -101,7 +101,7 @@ def test_a_failed_write_names_the_file_and_leaves_nothing(tmp_path, monkeypatch)
     """torch's zip writer reports a full disk as a RuntimeError; the save names the file, removes its temporary."""
     import torch
 
-    from monodiff9d.model.checkpoint import atomic_torch_save
+    from monodiff9d.io import atomic_torch_save
 
     def full_disk(obj, f):
         f.write(b"partial")

@@ -7,11 +7,11 @@ from pathlib import Path
 
 import pytest
 
-from monodiff9d.perception.depth_simulated import SimulatedLVMConfig
-from monodiff9d.perception.depth_trained import DepthNetConfig
-from monodiff9d.perception.depth_training import DepthTrainConfig, load_depth_config
-from monodiff9d.perception.segment_trained import SegmenterNetConfig
-from monodiff9d.perception.segmenter_training import SegmenterTrainConfig, load_segmenter_config
+from monodiff9d.perception.depth.simulated import SimulatedLVMConfig
+from monodiff9d.perception.depth.trained import DepthNetConfig
+from monodiff9d.perception.segment.trained import SegmenterNetConfig
+from monodiff9d.training.depth import DepthTrainConfig, load_depth_config
+from monodiff9d.training.segmenter import SegmenterTrainConfig, load_segmenter_config
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -9,7 +9,7 @@ import re
 import pytest
 import torch
 
-from monodiff9d.model.checkpoint import atomic_torch_save, safe_torch_load
+from monodiff9d.io import atomic_torch_save, safe_torch_load
 from monodiff9d.training.checkpoint import load_training_checkpoint, save_training_checkpoint, set_rng_state
 
 

@@ -22,10 +22,10 @@ from pathlib import Path
 
 import pytest
 import torch
-from test_trainer import tiny_config
+from test_pose import tiny_config
 
 from monodiff9d.cli.main import main
-from monodiff9d.model.checkpoint import load_checkpoint
+from monodiff9d.model.weights import load_checkpoint
 from monodiff9d.outputs import MARKER
 from monodiff9d.training.interrupt import (
     Interrupted,
@@ -34,7 +34,7 @@ from monodiff9d.training.interrupt import (
     raise_on_signals,
     stop_on_signals,
 )
-from monodiff9d.training.trainer import Trainer
+from monodiff9d.training.pose import Trainer
 from tiny_models import TINY_DEPTH_SETS, TINY_MODEL
 
 REPO = Path(__file__).resolve().parents[2]

@@ -39,7 +39,7 @@ from monodiff9d.geometry.symmetry import is_y_symmetric
 from monodiff9d.model.config import ModelConfig
 from monodiff9d.pipeline import MonoDiff9DPipeline
 from monodiff9d.training.config import DataConfig, OptimConfig, TrainConfig
-from monodiff9d.training.trainer import Trainer
+from monodiff9d.training.pose import Trainer
 
 STEPS = 300
 

@@ -16,14 +16,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_trainer import TINY, tiny_config
+from test_pose import TINY, tiny_config
 
 from monodiff9d.cli.main import main
-from monodiff9d.data.io import load_pickle, read_depth, save_pickle
+from monodiff9d.data.codecs import read_depth
 from monodiff9d.data.sources import DepthFile
+from monodiff9d.data.subsets import spread_subset
+from monodiff9d.io import load_pickle, save_pickle
 from monodiff9d.training.checkpoint import rng_state, set_rng_state
 from monodiff9d.training.config import DataConfig, TrainConfig, load_config
-from monodiff9d.training.trainer import build_training_datasets, build_validation_loader, spread_subset
+from monodiff9d.training.pose import build_training_datasets, build_validation_loader
 
 PAPER_YAML = Path(__file__).resolve().parents[2] / "configs" / "paper.yaml"
 
@@ -135,7 +137,7 @@ def test_perception_backends_by_name_in_the_config(official_root, monkeypatch):
     import dataclasses
 
     from monodiff9d.data.sources import MrcnnMasks
-    from monodiff9d.training.trainer import depth_source
+    from monodiff9d.perception.selection import depth_for_frames
 
     monkeypatch.setenv("MONODIFF9D_DATA", str(official_root))
     data = load_config(PAPER_YAML, {"data.val_masks": "nocs-results", "data.val_masks_options": {"min_score": 0.98}})
@@ -144,7 +146,8 @@ def test_perception_backends_by_name_in_the_config(official_root, monkeypatch):
     (fb,) = list(loader)
     assert min(d.score for d in fb.frames[0].detections) >= 0.98
     by_name = dataclasses.replace(data.data, depth="precomputed", depth_options={"suffix": "_dinov2_depth.npy"})
-    a, b = depth_source(data.data), depth_source(by_name)
+    a = depth_for_frames(data.data.depth, data.data.depth_options)
+    b = depth_for_frames(by_name.depth, by_name.depth_options)
     assert isinstance(a, DepthFile) and isinstance(b, DepthFile) and a.suffix == b.suffix == "dinov2_depth.npy"
     with pytest.raises(ValueError, match=r"data\.depth: .*a depth backend \(.*dinov2-dpt.*\), got 'dinov3'"):
         DataConfig(depth="dinov3")
@@ -153,7 +156,7 @@ def test_perception_backends_by_name_in_the_config(official_root, monkeypatch):
     with pytest.raises(ValueError, match=r"data\.depth_options: 'sensor' takes no options"):
         DataConfig(depth="sensor", depth_options={"model": "x"})
     with pytest.raises(ValueError, match=r"depth backend 'precomputed': .*its options are \['suffix'\]"):
-        depth_source(dataclasses.replace(data.data, depth="precomputed", depth_options={"model": "x"}))
+        depth_for_frames("precomputed", {"model": "x"})
 
 
 def test_depth_suffix_with_or_without_underscore(official_root):
@@ -205,7 +208,7 @@ def test_rng_states_are_restored_from_any_tensor_form():
 
 
 def test_resume_reads_the_checkpoint_onto_the_cpu(tiny_synth, tmp_path, monkeypatch):
-    from monodiff9d.training import trainer as T
+    from monodiff9d.training import pose as T
 
     T.Trainer(tiny_config(tiny_synth, tmp_path / "a", max_steps=1, ckpt_every=1)).fit()
     seen = []

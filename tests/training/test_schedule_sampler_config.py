@@ -9,8 +9,8 @@ import torch
 
 from monodiff9d.data.loaders import MixedBatchSampler
 from monodiff9d.training.config import OptimConfig, TrainConfig, load_config
+from monodiff9d.training.lr import cyclic_lr, make_lr_scheduler
 from monodiff9d.training.sampler import StepBatchSampler
-from monodiff9d.training.schedule import cyclic_lr, make_lr_scheduler
 
 
 def test_cyclic_lr_equals_torch_cyclic_lr():

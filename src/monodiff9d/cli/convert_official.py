@@ -17,7 +17,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "Read the official MonoDiff9D checkpoint safely (torch.load weights_only=True; a wrapping "
             "{'model': ...} dict and DataParallel 'module.' prefixes are handled), map its keys onto the "
             "'paper' preset (dropping the LayerNorms the official forward never uses), check that it loads "
-            "strictly, and write a monodiff9d weights file (model.checkpoint's format) atomically.",
+            "strictly, and write a monodiff9d weights file (model.weights' format) atomically.",
             "monodiff9d convert-official epoch_300.pth weights/paper.pt",
         ),
     )
@@ -29,9 +29,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from monodiff9d.diffusion.config import preset as diffusion_preset
-    from monodiff9d.model.checkpoint import save_checkpoint
     from monodiff9d.model.config import ModelConfig
     from monodiff9d.model.official import build_meta_model, load_official_checkpoint, official_to_ours
+    from monodiff9d.model.weights import save_checkpoint
 
     src, dst = Path(args.input), Path(args.output)
     if dst.exists() and not args.force:

@@ -100,7 +100,7 @@ def _cached(stamp: Path, digest: str, outputs: list[Path]) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     from monodiff9d.cli.weights import default_weight
-    from monodiff9d.data.io import atomic_write_text
+    from monodiff9d.io import atomic_write_text
     from monodiff9d.outputs import check_output_dir, claim_output_dir, mark_output_dir
 
     for flag, v in (("--steps", args.steps), ("--train-scenes", args.train_scenes), ("--val-scenes", args.val_scenes)):

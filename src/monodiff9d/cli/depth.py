@@ -2,7 +2,7 @@
 
 Registered in :mod:`monodiff9d.cli.main` through ``add_parser(subparsers)``; the handler is
 ``run(args) -> int`` (0: every frame done or already complete, 1: some frames failed, 2: bad arguments,
-130 / 143: stopped by SIGINT / SIGTERM). The work is :func:`monodiff9d.perception.precompute.precompute`; this
+130 / 143: stopped by SIGINT / SIGTERM). The work is :func:`monodiff9d.perception.depth.precompute.precompute`; this
 module adds the progress bar and prints the summary.
 
 ``precompute`` resumes by design (the output-folder rule's exception, :mod:`monodiff9d.outputs`): it writes next
@@ -23,7 +23,7 @@ from monodiff9d.constants import DATA_ENV
 
 
 def _shard(text: str) -> tuple[int, int]:
-    from monodiff9d.perception.precompute import parse_shard
+    from monodiff9d.perception.depth.precompute import parse_shard
 
     try:
         return parse_shard(text)
@@ -32,7 +32,7 @@ def _shard(text: str) -> tuple[int, int]:
 
 
 def _split(text: str) -> str:
-    from monodiff9d.perception.precompute import parse_split
+    from monodiff9d.perception.depth.precompute import parse_split
 
     try:
         d, s = parse_split(text)
@@ -142,7 +142,7 @@ def run(args: argparse.Namespace) -> int:
     """Run ``depth precompute``; returns 0 when every frame is done, 1 when some failed."""
     from tqdm import tqdm
 
-    from monodiff9d.perception.precompute import precompute
+    from monodiff9d.perception.depth.precompute import precompute
     from monodiff9d.training.interrupt import Interrupted, raise_on_signals, signal_name
 
     if args.max_failures < 0:

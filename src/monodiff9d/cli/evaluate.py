@@ -137,16 +137,16 @@ def drawn_from_result(res):
 def run(args: argparse.Namespace) -> int:
     import torch
 
-    from monodiff9d.data.io import atomic_write_text
     from monodiff9d.data.loaders import TestDataset, make_test_loader
+    from monodiff9d.data.subsets import spread_subset
     from monodiff9d.drawing import draw_poses, save_png
     from monodiff9d.evaluation.metrics import evaluate
     from monodiff9d.evaluation.report import markdown_table, write_report
     from monodiff9d.evaluation.results import save_results_dir
+    from monodiff9d.io import atomic_write_text
     from monodiff9d.outputs import check_output_dir, staged_output_dir
+    from monodiff9d.perception.selection import depth_for_frames, masks_for_frames, resolve_masks
     from monodiff9d.pipeline import MonoDiff9DPipeline
-    from monodiff9d.training.config import DataConfig
-    from monodiff9d.training.trainer import depth_source, spread_subset, validation_mask_source
 
     for flag, v in (("--steps", args.steps), ("--hypotheses", args.hypotheses), ("--frames", args.frames)):
         if v is not None and v < 1:
@@ -158,20 +158,19 @@ def run(args: argparse.Namespace) -> int:
     if not frames:
         raise ValueError(f"--split {args.split}: no frames under {args.data}")
     frames = [frames[i] for i in spread_subset(len(frames), args.frames, args.seed)]
-    # The same source choices as training validation (DataConfig.depth / val_masks), so the names mean the same.
-    cfg = DataConfig(
-        depth=args.depth,
-        depth_options=dict(args.depth_option),
-        val_root=args.data,
-        val_dataset=dataset,
-        val_split=sub,
-        val_masks=args.masks,
-        val_masks_dir=args.masks_dir,
-        val_masks_options=dict(args.masks_option),
+    # The same source choices as training validation (data.depth / data.val_masks), so the names mean the same.
+    masks_kind = resolve_masks(args.masks, dataset, sub)
+    masks = masks_for_frames(
+        args.masks,
+        dict(args.masks_option),
+        dataset=dataset,
+        split=sub,
+        masks_dir=args.masks_dir,
+        model_extents=extents,
+        keys=("--masks", "--masks-option", "--masks-dir"),
     )
-    masks_kind = cfg.validation_masks()
-    masks = validation_mask_source(cfg, extents)
-    ds = TestDataset(frames, masks, depth_source(cfg), seed=args.seed, model_extents=extents)
+    depth = depth_for_frames(args.depth, dict(args.depth_option), keys=("--depth", "--depth-option"))
+    ds = TestDataset(frames, masks, depth, seed=args.seed, model_extents=extents)
     loader = make_test_loader(ds, frames_per_batch=4, num_workers=args.workers)
     pipe = MonoDiff9DPipeline.from_pretrained(args.checkpoint, device=args.device)
     gen = torch.Generator(device=pipe.device).manual_seed(args.seed)

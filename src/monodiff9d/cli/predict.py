@@ -226,7 +226,7 @@ def read_masks(args: argparse.Namespace, image: Path, shape: tuple[int, int]):
         ]
     if path.suffix.lower() != ".png":
         raise ValueError(f"--masks {path}: expected an instance-id .png or a results .pkl")
-    from monodiff9d.perception.segment_files import read_instance_map
+    from monodiff9d.perception.segment.files import read_instance_map
 
     if not args.categories:
         raise ValueError(f"--masks {path}: an instance-id PNG needs --categories (JSON/TXT: id -> category)")
@@ -234,7 +234,7 @@ def read_masks(args: argparse.Namespace, image: Path, shape: tuple[int, int]):
 
 
 def read_depth_file(path: str, shape: tuple[int, int]):
-    from monodiff9d.data.io import read_depth, read_depth_array
+    from monodiff9d.data.codecs import read_depth, read_depth_array
 
     p = Path(path)
     if p.suffix == ".npy":
@@ -300,7 +300,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     import torch
 
-    from monodiff9d.data.io import read_color
+    from monodiff9d.data.codecs import read_color
     from monodiff9d.drawing import draw_poses, save_png, side_view, write_ply
     from monodiff9d.geometry.camera import backproject
     from monodiff9d.outputs import check_output_dir, staged_output_dir

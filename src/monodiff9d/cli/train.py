@@ -187,7 +187,7 @@ def run(args: argparse.Namespace) -> int:
     from monodiff9d.training.config import load_config
     from monodiff9d.training.distributed import init_distributed
     from monodiff9d.training.interrupt import TrainingInterrupted, stop_on_signals
-    from monodiff9d.training.trainer import Trainer
+    from monodiff9d.training.pose import Trainer
 
     cfg = load_config(args.config, dict(args.overrides))
     resume = resume_path(args.resume, cfg.out_dir)

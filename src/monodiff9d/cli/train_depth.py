@@ -1,5 +1,5 @@
 """``monodiff9d train-depth --config CONFIG [--resume [CKPT] | --force] [--set KEY=VALUE ...]``: train the
-``synthetic-trained`` depth network (:mod:`monodiff9d.perception.depth_training`).
+``synthetic-trained`` depth network (:mod:`monodiff9d.training.depth`).
 
 The output-folder rule and Ctrl-C / SIGTERM as for ``train`` (:mod:`monodiff9d.cli.train`)."""
 
@@ -37,7 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from monodiff9d.perception.depth_training import WEIGHTS_NAME, DepthTrainer, load_depth_config
+    from monodiff9d.training.depth import WEIGHTS_NAME, DepthTrainer, load_depth_config
     from monodiff9d.training.interrupt import TrainingInterrupted, stop_on_signals
 
     cfg = load_depth_config(args.config, dict(args.overrides))

@@ -1,6 +1,6 @@
 """``monodiff9d train-segmenter --config CONFIG [--resume [CKPT] | --force] [--set KEY=VALUE ...]``.
 
-Trains the ``synthetic-trained`` Mask R-CNN (:mod:`monodiff9d.perception.segmenter_training`) on
+Trains the ``synthetic-trained`` Mask R-CNN (:mod:`monodiff9d.training.segmenter`) on
 generated scenes; ``OUT/segmenter.pt`` is what ``perception.segmenter("synthetic-trained", checkpoint=...)``
 loads. The output-folder rule and Ctrl-C / SIGTERM as for ``train`` (:mod:`monodiff9d.cli.train`).
 """
@@ -39,8 +39,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from monodiff9d.perception.segmenter_training import SegmenterTrainer, load_segmenter_config
     from monodiff9d.training.interrupt import TrainingInterrupted, stop_on_signals
+    from monodiff9d.training.segmenter import SegmenterTrainer, load_segmenter_config
 
     cfg = load_segmenter_config(args.config, dict(args.overrides))
     resume = resume_path(args.resume, cfg.out_dir)

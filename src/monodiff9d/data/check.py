@@ -8,7 +8,7 @@ visual checks (``docs/crop_example.png``).
 
 What is decoded
 ---------------
-Every inspected frame's files are read in full with the readers of :mod:`monodiff9d.data.io`
+Every inspected frame's files are read in full with the readers of :mod:`monodiff9d.data.codecs`
 (Pillow ``load()``, so a truncated PNG fails; pickles through the restricted unpickler only):
 
 * NOCS layout (CAMERA25, REAL275, synthetic): ``_color.png`` (8-bit colour), the depth
@@ -81,16 +81,8 @@ from typing import Any, TypeVar
 import numpy as np
 
 from monodiff9d.data.categories import CATEGORIES, DATASET_INTRINSICS, category
+from monodiff9d.data.codecs import read_color, read_coord, read_depth, read_depth_array, read_mask, read_meta
 from monodiff9d.data.frames import BACKGROUND_ID, FrameRef, resolve_root
-from monodiff9d.data.io import (
-    UnsafePickleError,
-    read_color,
-    read_coord,
-    read_depth,
-    read_depth_array,
-    read_mask,
-    read_meta,
-)
 from monodiff9d.data.nocs import (
     MODEL_FILES,
     NOCS_SPLITS,
@@ -108,6 +100,7 @@ from monodiff9d.data.nocs import (
 from monodiff9d.data.samples import ObjectSample, denormalize_rgb
 from monodiff9d.data.sources import DINOV2_DEPTH, DINOV2_LARGE_DEPTH
 from monodiff9d.data.wild6d import WILD6D_CATEGORIES, wild6d_frames, wild6d_test_dir
+from monodiff9d.io import UnsafePickleError
 
 MAX_EXAMPLES = 5
 #: Frames ``--quick`` inspects per split, and the seed of its sample.

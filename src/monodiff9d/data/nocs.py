@@ -34,9 +34,10 @@ from typing import Any
 import numpy as np
 
 from monodiff9d.data.categories import DATASET_INTRINSICS
+from monodiff9d.data.codecs import read_color, read_depth, read_mask
 from monodiff9d.data.frames import FrameRef, GroundTruth, resolve_root, validate_ground_truth
-from monodiff9d.data.io import load_pickle, read_color, read_depth, read_json, read_mask
 from monodiff9d.geometry.camera import Intrinsics
+from monodiff9d.io import load_pickle, read_json
 
 # (dataset folder, split) pairs of the NOCS data; the synthetic scenes use CAMERA/{train,val}.
 NOCS_SPLITS: tuple[tuple[str, str], ...] = (("CAMERA", "train"), ("CAMERA", "val"), ("Real", "train"), ("Real", "test"))

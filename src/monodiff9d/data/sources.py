@@ -15,7 +15,7 @@ Depth sources (``source(ref, rgb, intrinsics) -> (H, W) float32 metres``):
   the paper's numbers).
 
 Sources that run a model on the image (a segmenter, a depth estimator) are in
-:mod:`monodiff9d.perception.sources`: ``perception`` builds on ``data``, never the reverse.
+:mod:`monodiff9d.perception.adapters`: ``perception`` builds on ``data``, never the reverse.
 
 All sources are picklable when their contents are (they are sent to DataLoader workers).
 """
@@ -30,8 +30,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from monodiff9d.data.codecs import read_depth_array
 from monodiff9d.data.frames import FrameRef
-from monodiff9d.data.io import read_depth_array
 from monodiff9d.data.nocs import Detections, NocsFrameRef, mrcnn_dir, read_mrcnn, read_segmentation, results_path
 from monodiff9d.geometry.camera import Intrinsics
 

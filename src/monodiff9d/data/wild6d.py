@@ -36,10 +36,11 @@ from typing import Any
 import numpy as np
 
 from monodiff9d.data.categories import category
+from monodiff9d.data.codecs import read_color, read_depth, read_mask
 from monodiff9d.data.frames import BACKGROUND_ID, FrameRef, GroundTruth, resolve_root, validate_ground_truth
-from monodiff9d.data.io import load_pickle, read_color, read_depth, read_json, read_mask
 from monodiff9d.data.samples import mask_box
 from monodiff9d.geometry.camera import Intrinsics
+from monodiff9d.io import load_pickle, read_json
 
 WILD6D_CATEGORIES: tuple[str, ...] = ("bottle", "bowl", "camera", "laptop", "mug")
 DEFAULT_TEST_DIR = "Wild6D/test_set"

@@ -30,8 +30,8 @@ import numpy as np
 
 from monodiff9d import __version__
 from monodiff9d.data.categories import CATEGORIES
-from monodiff9d.data.io import atomic_write_bytes, atomic_write_text
 from monodiff9d.evaluation.metrics import HEADLINE, HEADLINE_LABELS, EvaluationResult
+from monodiff9d.io import atomic_write_bytes, atomic_write_text
 
 __all__ = [
     "AP_CURVES_FILE",

@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from monodiff9d.data.io import load_pickle, save_pickle
+from monodiff9d.io import load_pickle, save_pickle
 
 REQUIRED_KEYS: tuple[str, ...] = (
     "gt_class_ids",

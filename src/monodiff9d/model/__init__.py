@@ -4,5 +4,5 @@
 * :mod:`~monodiff9d.model.network`: :class:`MonoDiff9DNet` (``encode``, ``forward``, ``regress``);
 * :mod:`~monodiff9d.model.pose`: the 15-d pose vector layout shared with the diffusion code;
 * :mod:`~monodiff9d.model.official`: the authors' checkpoint (key mapping, loading, spec weights);
-* :mod:`~monodiff9d.model.checkpoint`: our weights file format.
+* :mod:`~monodiff9d.model.weights`: our weights file format.
 """

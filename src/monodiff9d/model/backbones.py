@@ -34,8 +34,8 @@ import torch.nn.functional as F
 import torchvision
 from torch import nn
 
+from monodiff9d.io import safe_torch_load
 from monodiff9d.model import fastpath
-from monodiff9d.model.checkpoint import safe_torch_load
 from monodiff9d.model.config import RGB_BACKBONES, ModelConfig
 
 #: The value of ``TrainConfig.rgb_backbone_init`` (or ``path``) that means the packaged ImageNet weights.

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from monodiff9d.model.checkpoint import safe_torch_load
+from monodiff9d.io import safe_torch_load
 from monodiff9d.model.config import ModelConfig
 
 #: Totals of the official ``DIFFUSION().state_dict()`` (manifest ``total_parameters``, entry count).

@@ -31,8 +31,8 @@ from types import MappingProxyType
 from typing import Any, Literal
 
 from monodiff9d.data.sources import DepthSource, MaskSource
+from monodiff9d.perception.adapters import EstimatorDepth, SegmenterMasks
 from monodiff9d.perception.base import DepthEstimator, Segmenter
-from monodiff9d.perception.sources import EstimatorDepth, SegmenterMasks
 
 Kind = Literal["depth", "masks"]
 
@@ -106,7 +106,7 @@ _BACKENDS: tuple[Backend, ...] = (
     Backend(
         "dinov2-dpt",
         "depth",
-        "monodiff9d.perception.depth_transformers:Dinov2DptEstimator",
+        "monodiff9d.perception.depth.transformers:Dinov2DptEstimator",
         True,
         "a folder with `config.json` + `model.safetensors` (+ `preprocessor_config.json`) of "
         "`facebook/dpt-dinov2-{small,base,large,giant}-nyu`, or that hub id in the offline Hugging Face cache "
@@ -118,7 +118,7 @@ _BACKENDS: tuple[Backend, ...] = (
     Backend(
         "depth-anything-metric",
         "depth",
-        "monodiff9d.perception.depth_transformers:DepthAnythingMetricEstimator",
+        "monodiff9d.perception.depth.transformers:DepthAnythingMetricEstimator",
         True,
         "a folder with `config.json` + `model.safetensors` (+ `preprocessor_config.json`) of "
         "`depth-anything/Depth-Anything-V2-Metric-Indoor-{Small,Base,Large}-hf`, or that hub id in the offline "
@@ -128,7 +128,7 @@ _BACKENDS: tuple[Backend, ...] = (
     Backend(
         "zoedepth",
         "depth",
-        "monodiff9d.perception.depth_transformers:ZoeDepthEstimator",
+        "monodiff9d.perception.depth.transformers:ZoeDepthEstimator",
         True,
         "a folder with `config.json` + `model.safetensors` (+ `preprocessor_config.json`) of `Intel/zoedepth-nyu` "
         "(or `-nyu-kitti`, `-kitti`), or that hub id in the offline Hugging Face cache; nothing is downloaded. "
@@ -138,7 +138,7 @@ _BACKENDS: tuple[Backend, ...] = (
     Backend(
         "maskrcnn",
         "masks",
-        "monodiff9d.perception.segment_maskrcnn:MaskRCNNSegmenter",
+        "monodiff9d.perception.segment.maskrcnn:MaskRCNNSegmenter",
         True,
         "a torchvision Mask R-CNN R50-FPN state_dict (.pth), option `weights` (required): NOCS classes (7 outputs, "
         "yours) or torchvision's COCO weights `maskrcnn_resnet50_fpn_coco-bf2d0c1e.pth` / "
@@ -149,7 +149,7 @@ _BACKENDS: tuple[Backend, ...] = (
     Backend(
         "mask-files",
         "masks",
-        "monodiff9d.perception.segment_files:MaskFiles",
+        "monodiff9d.perception.segment.files:MaskFiles",
         False,
         "your masks next to each image: `<frame>_instances.png` (instance ids, 0/255 background) or "
         "`<frame>_mask_<k>.png` (one binary PNG per object), with `<frame>_categories.json` or `.txt` "
@@ -158,7 +158,7 @@ _BACKENDS: tuple[Backend, ...] = (
     Backend(
         "simulated-lvm",
         "depth",
-        "monodiff9d.perception.depth_simulated:SimulatedLVMDepth",
+        "monodiff9d.perception.depth.simulated:SimulatedLVMDepth",
         False,
         "none: a BENCHMARK TOOL, not a model: the sensor depth corrupted like a monocular estimate "
         "(global scale, low-frequency warp, blurred edges, dropped thin parts); options: SimulatedLVMConfig fields",
@@ -167,7 +167,7 @@ _BACKENDS: tuple[Backend, ...] = (
     Backend(
         "synthetic-trained",
         "depth",
-        "monodiff9d.perception.depth_trained:SyntheticTrainedDepth",
+        "monodiff9d.perception.depth.trained:SyntheticTrainedDepth",
         True,
         "a checkpoint made by `monodiff9d train-depth --config configs/depth.yaml` (`<out_dir>/depth_net.pt`, or "
         "a training checkpoint `<out_dir>/checkpoints/last.pt`); nothing is downloaded (the EfficientNet-Lite0 "
@@ -177,7 +177,7 @@ _BACKENDS: tuple[Backend, ...] = (
     Backend(
         "synthetic-trained",
         "masks",
-        "monodiff9d.perception.segment_trained:SyntheticTrainedSegmenter",
+        "monodiff9d.perception.segment.trained:SyntheticTrainedSegmenter",
         True,
         "a checkpoint made by `monodiff9d train-segmenter --config configs/segmenter.yaml` (`<out_dir>/segmenter.pt` "
         "or a training checkpoint); nothing is downloaded. Options `checkpoint` (required), `score_threshold` "

@@ -18,7 +18,8 @@ from typing import Any
 import torch
 
 from monodiff9d import __version__
-from monodiff9d.model.checkpoint import TRAIN_FORMAT, atomic_torch_save, safe_torch_load
+from monodiff9d.io import atomic_torch_save, safe_torch_load
+from monodiff9d.model.weights import TRAIN_FORMAT
 
 
 def rng_state() -> dict[str, Any]:

@@ -25,11 +25,11 @@ from typing import Any
 from monodiff9d.config_check import check_types, show
 from monodiff9d.data.augment import AUGMENT_MODES
 from monodiff9d.data.frames import DATA_ENV
-from monodiff9d.data.io import read_yaml_config
 from monodiff9d.diffusion.config import DiffusionConfig
 from monodiff9d.diffusion.config import preset as diffusion_preset
+from monodiff9d.io import read_yaml_config
 from monodiff9d.model.config import ModelConfig
-from monodiff9d.perception.registry import DEPTH_BACKENDS, MASK_BACKENDS
+from monodiff9d.perception.selection import check_depth_name, check_mask_name, resolve_masks
 
 # --------------------------------------------------------------------------------------------------
 # Type checks: every field against its annotation, the error naming the dotted key.
@@ -67,12 +67,6 @@ class OptimConfig:
             raise ValueError(f"optim.step_size: expected a positive integer, got {self.step_size}")
         if self.grad_clip_norm is not None and self.grad_clip_norm <= 0:
             raise ValueError(f"optim.grad_clip_norm: expected a positive number or null, got {self.grad_clip_norm}")
-
-
-#: Validation mask sources (see :class:`DataConfig`).
-VAL_MASKS: tuple[str, ...] = ("auto", "gt", "mrcnn", "segmentation")
-#: Splits evaluated with the NOCS Mask R-CNN detections in the published protocol.
-MRCNN_PROTOCOL: frozenset[tuple[str, str]] = frozenset({("Real", "test"), ("CAMERA", "val")})
 
 
 @dataclass(frozen=True)
@@ -145,26 +139,10 @@ class DataConfig:
             if not isinstance(value, Mapping) or not all(isinstance(k, str) for k in value):
                 raise ValueError(f"data.{name}: expected a mapping of option names to values, got {value!r}")
             object.__setattr__(self, name, dict(value))
-        depth = str(self.depth)
-        if depth != "sensor" and not depth.endswith(".npy") and depth not in DEPTH_BACKENDS:
-            raise ValueError(
-                f"data.depth: expected 'sensor', the name of precomputed .npy depth files such as "
-                f"'dinov2_depth.npy', or a depth backend ({', '.join(sorted(DEPTH_BACKENDS))}), got {self.depth!r}"
-            )
-        if self.depth_options and (depth == "sensor" or depth.endswith(".npy")):
-            raise ValueError(f"data.depth_options: {self.depth!r} takes no options, got {self.depth_options}")
-        if self.val_masks not in VAL_MASKS and self.val_masks not in MASK_BACKENDS:
-            raise ValueError(
-                f"data.val_masks: expected one of {list(VAL_MASKS)} or a mask backend "
-                f"({', '.join(sorted(MASK_BACKENDS))}), got {self.val_masks!r}"
-            )
-        if self.val_masks_options and self.val_masks in VAL_MASKS:
-            raise ValueError(
-                f"data.val_masks_options: {self.val_masks!r} takes no options (use a backend name), "
-                f"got {self.val_masks_options}"
-            )
-        if self.val_masks == "segmentation" and self.val_masks_dir is None:
-            raise ValueError("data.val_masks: 'segmentation' needs data.val_masks_dir (the results folder)")
+        check_depth_name(str(self.depth), self.depth_options, "data.depth")
+        check_mask_name(
+            self.val_masks, self.val_masks_options, self.val_masks_dir, "data.val_masks", dir_key="data.val_masks_dir"
+        )
         if self.val_frames is not None and self.val_frames < 1:
             raise ValueError(f"data.val_frames: expected a positive integer or null, got {self.val_frames}")
 
@@ -185,9 +163,7 @@ class DataConfig:
 
     def validation_masks(self) -> str:
         """The mask source validation uses: ``val_masks``, with ``'auto'`` decided per dataset."""
-        if self.val_masks != "auto":
-            return self.val_masks
-        return "mrcnn" if (self.val_dataset, self.val_split) in MRCNN_PROTOCOL else "gt"
+        return resolve_masks(self.val_masks, self.val_dataset, self.val_split)
 
 
 @dataclass(frozen=True)

@@ -12,10 +12,11 @@ import pytest
 from PIL import Image
 
 from monodiff9d.cli import synth as synth_cli
-from monodiff9d.data.io import load_pickle, read_mask, read_meta
+from monodiff9d.data.codecs import read_mask, read_meta
 from monodiff9d.data.synthetic import CATEGORY_NAMES, SynthConfig, coord_png_to_nocs, generate, make_object
 from monodiff9d.geometry.camera import CAMERA25, REAL275, Intrinsics, backproject
 from monodiff9d.geometry.rotations import rotation_about_y
+from monodiff9d.io import load_pickle
 
 SMALL = {"scenes": 2, "frames_per_scene": 3, "objects": (3, 6), "seed": 7}
 

@@ -37,8 +37,8 @@ from typing import Any
 import numpy as np
 
 from monodiff9d.data.categories import SYNSET_NAMES
+from monodiff9d.data.codecs import encode_png
 from monodiff9d.data.frames import BACKGROUND_ID
-from monodiff9d.data.io import atomic_write_text, encode_png, save_pickle
 from monodiff9d.data.samples import mask_box
 from monodiff9d.data.synthetic.config import GENERATOR_VERSION, SPLITS, SynthConfig
 from monodiff9d.data.synthetic.render import Renderer, RenderOutput
@@ -55,6 +55,7 @@ from monodiff9d.data.synthetic.writer import (
     write_frame,
 )
 from monodiff9d.geometry.transforms import compose_srt
+from monodiff9d.io import atomic_write_text, save_pickle
 
 
 @dataclass(frozen=True)

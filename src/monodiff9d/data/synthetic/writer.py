@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from monodiff9d.data.io import atomic_write_bytes
+from monodiff9d.io import atomic_write_bytes
 
 FRAME_SUFFIXES: tuple[str, ...] = ("color.png", "depth.png", "mask.png", "coord.png", "meta.txt", "label.pkl")
 #: The record of a frame, ``<frame>_files.json``: written after the six files, the frame's commit point.
@@ -155,7 +155,7 @@ def frame_complete(scene_dir: Path, frame: int) -> bool:
 def write_frame(scene_dir: Path, frame: int, files: dict[str, bytes], class_ids: Sequence[int]) -> None:
     """Write a frame: drop its old record, write the six files, then its record, each atomically.
 
-    Each file goes through :func:`monodiff9d.data.io.atomic_write_bytes` (a temporary name and a
+    Each file goes through :func:`monodiff9d.io.atomic_write_bytes` (a temporary name and a
     rename), so no file is ever half-written; the record, written last, commits the frame. A crash
     or kill in between leaves a frame without a record, which the next run rewrites.
     """
@@ -192,7 +192,7 @@ def remove_partial_frames(scene_dir: Path, frames: int) -> int:
 
 
 def encode_label(label: dict) -> bytes:
-    """Pickle of a label of numpy/builtin types (protocol 4, as :func:`monodiff9d.data.io.save_pickle`).
+    """Pickle of a label of numpy/builtin types (protocol 4, as :func:`monodiff9d.io.save_pickle`).
 
     Not protocol 2: Python 3 writes ``bytes`` there through ``_codecs.encode``, a global the
     restricted unpickler rightly refuses."""

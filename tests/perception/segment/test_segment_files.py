@@ -15,7 +15,7 @@ from monodiff9d.data.categories import category
 from monodiff9d.data.nocs import nocs_frames
 from monodiff9d.data.sources import GroundTruthMasks
 from monodiff9d.perception import Instance
-from monodiff9d.perception.segment_files import MaskFiles, image_stem, read_categories, write_mask_files
+from monodiff9d.perception.segment.files import MaskFiles, image_stem, read_categories, write_mask_files
 
 
 @pytest.fixture

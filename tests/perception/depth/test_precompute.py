@@ -17,9 +17,10 @@ from simlvm_synth import copy_set
 
 from monodiff9d import perception
 from monodiff9d.cli.main import main
-from monodiff9d.data.io import read_depth_array
+from monodiff9d.data.codecs import read_depth_array
 from monodiff9d.data.sources import DepthFile
-from monodiff9d.perception.precompute import (
+from monodiff9d.perception.adapters import EstimatorDepth
+from monodiff9d.perception.depth.precompute import (
     default_suffix,
     default_summary_path,
     env_shard,
@@ -29,7 +30,6 @@ from monodiff9d.perception.precompute import (
     precompute_depth,
     split_frames,
 )
-from monodiff9d.perception.sources import EstimatorDepth
 
 SUFFIX = "simulated_lvm_depth.npy"
 
@@ -236,8 +236,8 @@ def test_cli_rejects_bad_roots_splits_and_shards(tmp_path, capsys):
 SLOW_CLI = """
 import sys, time
 import numpy as np
-import monodiff9d.perception.precompute as P
-from monodiff9d.data.io import atomic_open
+import monodiff9d.perception.depth.precompute as P
+from monodiff9d.io import atomic_open
 
 def slow_write(path, depth):
     with atomic_open(path) as f:
@@ -253,7 +253,7 @@ sys.exit(main(sys.argv[1:]))
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_signal_stops_the_cli_promptly_with_no_partial_file(root, sig, capsys):
-    src = Path(__file__).resolve().parents[2] / "src"
+    src = Path(__file__).resolve().parents[3] / "src"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (str(src), os.environ.get("PYTHONPATH")) if p)}
     argv = ["depth", "precompute", str(root), "--estimator", "simulated-lvm", "--no-progress"]
     proc = subprocess.Popen(

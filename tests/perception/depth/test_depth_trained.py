@@ -17,7 +17,8 @@ from monodiff9d import perception
 from monodiff9d.cli.main import main as cli_main
 from monodiff9d.data.nocs import nocs_frames
 from monodiff9d.geometry.camera import Intrinsics
-from monodiff9d.perception.depth_trained import (
+from monodiff9d.perception.adapters import EstimatorDepth
+from monodiff9d.perception.depth.trained import (
     DEPTH_FORMAT,
     DepthNet,
     DepthNetConfig,
@@ -25,7 +26,7 @@ from monodiff9d.perception.depth_trained import (
     focal_in_net_pixels,
     save_depth_weights,
 )
-from monodiff9d.perception.depth_training import (
+from monodiff9d.training.depth import (
     DepthFrameSet,
     DepthTrainConfig,
     DepthTrainer,
@@ -36,10 +37,9 @@ from monodiff9d.perception.depth_training import (
     nearest_resize_depth,
     silog_loss,
 )
-from monodiff9d.perception.sources import EstimatorDepth
 from tiny_models import TINY_DEPTH_SETS
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 TINY = {"encoder": "tiny_cnn", "pretrained": False, "tiny_cnn_widths": (8, 12, 16, 24, 32)}
 TINY["decoder_widths"] = (24, 16, 12, 8, 8)
 
@@ -199,8 +199,8 @@ def test_bad_checkpoints_name_the_file(tmp_path, checkpoint):
 
 
 def test_imagenet_start_of_the_lite0_encoder():
+    from monodiff9d.io import safe_torch_load
     from monodiff9d.model.backbones import lite0_timm_state_dict, packaged_lite0_weights
-    from monodiff9d.model.checkpoint import safe_torch_load
 
     net = DepthNet(DepthNetConfig(input_width=64, input_height=48))
     assert net.load_imagenet() == packaged_lite0_weights()

@@ -12,7 +12,7 @@ from monodiff9d.data.loaders import TestDataset
 from monodiff9d.data.nocs import nocs_frames
 from monodiff9d.data.sources import GroundTruthMasks
 from monodiff9d.perception import Instance
-from monodiff9d.perception.sources import EstimatorDepth, SegmenterMasks
+from monodiff9d.perception.adapters import EstimatorDepth, SegmenterMasks
 
 
 @pytest.fixture

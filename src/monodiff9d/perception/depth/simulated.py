@@ -44,7 +44,7 @@ blurred edges and dropped thin parts add about 0.5 cm and 0.1 cm on these chunky
 matter for the shape of the back-projected points more than for the mean).
 
 Rerun: ``python benchmarks/depth_precompute.py --scenes 100 --frames 2 --split val --seed 7 --measure-error`` (or
-:func:`monodiff9d.perception.depth_eval.object_depth_error` on any set of frames).
+:func:`monodiff9d.perception.depth.evaluate.object_depth_error` on any set of frames).
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ _THIN, _EDGE, _WARP, _SCALE = 0, 1, 2, 3
 
 @dataclass(frozen=True)
 class SimulatedLVMConfig:
-    """The corruption of :mod:`~monodiff9d.perception.depth_simulated` (0 switches a component off).
+    """The corruption of :mod:`~monodiff9d.perception.depth.simulated` (0 switches a component off).
 
     The defaults give a mean absolute error of the object points of 13-15 cm (median about 10 cm) on the
     generated synthetic scenes (module docstring), inside the 10-20 cm the paper reports for DINOv2 on REAL275.

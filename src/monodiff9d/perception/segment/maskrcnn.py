@@ -53,7 +53,7 @@ from torchvision.models.detection import maskrcnn_resnet50_fpn, maskrcnn_resnet5
 from torchvision.ops import batched_nms, nms
 
 from monodiff9d.data.categories import CATEGORIES, category
-from monodiff9d.model.checkpoint import safe_torch_load
+from monodiff9d.io import safe_torch_load
 from monodiff9d.perception.base import Instance
 
 __all__ = [

@@ -10,8 +10,8 @@ from simlvm_synth import synth_set
 
 from monodiff9d import perception
 from monodiff9d.data.nocs import nocs_frames
-from monodiff9d.perception.depth_eval import object_depth_error
-from monodiff9d.perception.depth_simulated import SimulatedLVMConfig, SimulatedLVMDepth, corrupt_depth
+from monodiff9d.perception.depth.evaluate import object_depth_error
+from monodiff9d.perception.depth.simulated import SimulatedLVMConfig, SimulatedLVMDepth, corrupt_depth
 
 
 @pytest.fixture(scope="module")

@@ -19,8 +19,8 @@ import torch
 from monodiff9d import perception
 from monodiff9d.data.nocs import nocs_frames
 from monodiff9d.perception import Instance
-from monodiff9d.perception.mask_eval import evaluate_masks, evaluate_segmenter, ground_truth_instances, mask_iou
-from monodiff9d.perception.segment_trained import (
+from monodiff9d.perception.segment.evaluate import evaluate_masks, evaluate_segmenter, ground_truth_instances, mask_iou
+from monodiff9d.perception.segment.trained import (
     SEGMENTER_NAME,
     SegmenterNetConfig,
     SyntheticTrainedSegmenter,
@@ -28,7 +28,7 @@ from monodiff9d.perception.segment_trained import (
     save_segmenter_weights,
     xyxy_to_box,
 )
-from monodiff9d.perception.segmenter_training import (
+from monodiff9d.training.segmenter import (
     SegmenterTrainConfig,
     SegmenterTrainer,
     augment_sample,
@@ -36,7 +36,7 @@ from monodiff9d.perception.segmenter_training import (
     instance_targets,
 )
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 TINY_NET = {
     "min_size": 96,
     "max_size": 128,

@@ -9,73 +9,18 @@ never sees half a file); read with ``torch.load(weights_only=True)`` (no code ru
 from __future__ import annotations
 
 import os
-import re
-import subprocess
-import zipfile
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 import torch
 
 import monodiff9d
-from monodiff9d.data.io import atomic_open
+from monodiff9d.io import atomic_torch_save, safe_torch_load
 from monodiff9d.model.config import ModelConfig
 
 FORMAT = "monodiff9d-weights-v1"
-#: Training checkpoints (:mod:`monodiff9d.training.checkpoint`) hold the same 'model' and 'config'.
+#: Pose training checkpoints (:mod:`monodiff9d.training.pose`) hold the same 'model' and 'config'.
 TRAIN_FORMAT = "monodiff9d-train-v1"
-
-
-def atomic_torch_save(obj: Any, path: str | os.PathLike[str]) -> Path:
-    """``torch.save`` through :func:`monodiff9d.data.io.atomic_open` (a temporary file beside ``path``,
-    then ``os.replace`` over it); returns ``path``. A failed write raises ``OSError`` naming ``path``."""
-    path = Path(path)
-    try:
-        with atomic_open(path) as f:
-            torch.save(obj, f)
-    except RuntimeError as e:
-        # torch's zip writer reports a failed write (a full disk, a lost mount) as a RuntimeError that hides the
-        # OS error; the temporary file is already removed by atomic_open.
-        raise OSError(f"{path}: could not write the file ({e}); is the disk full?") from e
-    return path
-
-
-def safe_torch_load(
-    path: str | os.PathLike[str], map_location: str | torch.device | None = "cpu", *, mmap: bool = False
-) -> Any:
-    """``torch.load(..., weights_only=True)`` with errors that name the file.
-
-    Args:
-        mmap: memory-map the file (zip-format files only; ignored otherwise), so parts of it that are
-            never used (e.g. an optimiser state) are never read into memory.
-    Raises:
-        FileNotFoundError: no such file.
-        ValueError: not a torch file, or it holds objects other than tensors and plain containers
-            (which ``weights_only`` refuses to unpickle: no code runs on load, and no unsafe fallback
-            is offered).
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such checkpoint file")
-    try:
-        return torch.load(path, map_location=map_location, weights_only=True, mmap=mmap and zipfile.is_zipfile(path))
-    except Exception as e:  # UnpicklingError, RuntimeError, EOFError ... depending on the damage
-        raise ValueError(f"{path}: not a checkpoint that loads safely ({_load_error(e)})") from e
-
-
-def _load_error(e: Exception) -> str:
-    """One line for a failed ``torch.load``: torch's weights-only message is a page of advice to load the file
-    unsafely, which is exactly what must not happen; its one useful line is the reason after
-    ``WeightsUnpickler error:`` (e.g. ``Unsupported global: GLOBAL posix.system``)."""
-    text = str(e)
-    m = re.search(r"WeightsUnpickler error:\s*(.+)", text)
-    if m:
-        reason = m.group(1).split(" Please use")[0].strip()  # drop the advice to allow-list the global
-        return f"refused by torch.load(weights_only=True), nothing in it was run: {reason}"
-    first = next((line.strip() for line in text.splitlines() if line.strip()), "")
-    first = first.split(". ")[0]  # torch's first sentence says what broke; the rest is advice
-    return f"{type(e).__name__}: {first}" if first else type(e).__name__
 
 
 def checkpoint_dict(
@@ -173,23 +118,3 @@ def network_from_checkpoint(ckpt: Mapping[str, Any], path: str | os.PathLike[str
 def load_checkpoint(path: str | os.PathLike[str], device: torch.device | str = "cpu") -> torch.nn.Module:
     """Build the network a weights file describes and load its weights (strict), in eval mode."""
     return network_from_checkpoint(read_checkpoint(path), path).to(device)
-
-
-def git_commit(path: str | os.PathLike[str] | None = None) -> str | None:
-    """The commit of the git checkout holding ``path`` (default: this package), ``+dirty`` when tracked files
-    have local changes; None outside a checkout or without git. Recorded in checkpoints as provenance."""
-    where = Path(path) if path is not None else Path(__file__).resolve().parent
-    try:
-        head = subprocess.run(
-            ["git", "-C", str(where), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=10, check=True
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(where), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=10,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return head + ("+dirty" if dirty else "") if head else None

@@ -6,7 +6,7 @@ dataset source such as ``simulated-lvm``) over the frames of NOCS-layout splits 
 ``(H, W) float32`` ``.npy`` of metres per image, the file :class:`~monodiff9d.data.sources.DepthFile`
 (``data.depth: <suffix>``) reads.
 
-* Atomic: each file is written under a temporary name and renamed (:func:`monodiff9d.data.io.atomic_open`);
+* Atomic: each file is written under a temporary name and renamed (:func:`monodiff9d.io.atomic_open`);
   an interruption (Ctrl-C, an exception; SIGTERM too under the CLI, which turns it into the same exception)
   leaves no half-written file. A process killed outright (SIGKILL) may leave a hidden ``.<name>.*.tmp``
   beside the image, never a wrong ``<name>``.
@@ -17,7 +17,7 @@ dataset source such as ``simulated-lvm``) over the frames of NOCS-layout splits 
   ``WORLD_SIZE`` set) each rank takes its share when no shard is given (:func:`env_shard`).
 * Batched: an image-only estimator with ``estimate_batch(images, intrinsics) -> depths`` (lists of
   ``(H, W, 3) uint8`` images and their :class:`~monodiff9d.geometry.camera.Intrinsics`; ``depths`` a
-  sequence or ``(B, H, W)`` array), reached through :class:`~monodiff9d.perception.sources.EstimatorDepth`'s
+  sequence or ``(B, H, W)`` array), reached through :class:`~monodiff9d.perception.adapters.EstimatorDepth`'s
   ``.estimator``, or a dataset source with ``estimate_batch(refs, images, intrinsics)``, gets ``batch_size``
   frames per call. A batch that raises is retried frame by frame, so one bad image fails alone.
 * A failing frame (unreadable image, wrong output shape, ...) is counted and reported, the run goes on
@@ -40,10 +40,11 @@ from typing import Any, Literal
 
 import numpy as np
 
+from monodiff9d.data.codecs import read_depth_array
 from monodiff9d.data.frames import FrameRef, resolve_root
-from monodiff9d.data.io import atomic_open, atomic_write_text, read_depth_array, read_json
 from monodiff9d.data.nocs import NOCS_SPLITS, NocsFrameRef, dataset_folder, discover_frames, list_path, nocs_frames
 from monodiff9d.data.sources import DINOV2_DEPTH, DepthFile, DepthSource
+from monodiff9d.io import atomic_open, atomic_write_text, read_json
 from monodiff9d.perception.base import check_depth_output
 
 __all__ = [

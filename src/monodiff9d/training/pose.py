@@ -34,11 +34,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 from torch import nn
 
-from monodiff9d import perception
 from monodiff9d.data.augment import AugmentConfig
 from monodiff9d.data.batch import ObjectBatch
 from monodiff9d.data.frames import DATA_ENV
@@ -52,21 +50,16 @@ from monodiff9d.data.loaders import (
     worker_init_fn,
 )
 from monodiff9d.data.nocs import nocs_frames, split_model_extents
-from monodiff9d.data.sources import (
-    DepthFile,
-    DepthSource,
-    GroundTruthMasks,
-    MrcnnMasks,
-    SegmentationMasks,
-    SensorDepth,
-)
+from monodiff9d.data.subsets import spread_subset
 from monodiff9d.diffusion.loss import noise_loss, training_targets
 from monodiff9d.diffusion.schedule import make_train_scheduler
 from monodiff9d.evaluation.metrics import EvaluationResult
 from monodiff9d.model.backbones import load_pretrained_backbone
-from monodiff9d.model.checkpoint import git_commit, save_checkpoint
 from monodiff9d.model.network import MonoDiff9DNet
 from monodiff9d.model.pose import pack_pose
+from monodiff9d.model.weights import save_checkpoint
+from monodiff9d.perception.selection import depth_for_frames, masks_for_frames
+from monodiff9d.provenance import git_commit
 from monodiff9d.training.checkpoint import (
     load_training_checkpoint,
     rng_state,
@@ -76,8 +69,8 @@ from monodiff9d.training.checkpoint import (
 from monodiff9d.training.config import DataConfig, TrainConfig
 from monodiff9d.training.distributed import DistInfo, all_reduce_mean, barrier, cleanup, init_distributed
 from monodiff9d.training.interrupt import StopRequest, TrainingInterrupted, ignore_sigint_in_worker
+from monodiff9d.training.lr import make_lr_scheduler
 from monodiff9d.training.sampler import StepBatchSampler
-from monodiff9d.training.schedule import make_lr_scheduler
 from monodiff9d.training.validate import validate
 
 
@@ -115,15 +108,6 @@ class StepLog:
     samples_per_s: float
 
 
-def depth_source(cfg: DataConfig) -> DepthSource:
-    """The depth source ``cfg.depth`` names (see :class:`DataConfig`)."""
-    if cfg.depth == "sensor":
-        return SensorDepth()
-    if cfg.depth.endswith(".npy"):
-        return DepthFile(cfg.depth)
-    return perception.depth_source(cfg.depth, **cfg.depth_options)
-
-
 def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDataset], list[int]]:
     """The training sources present (synthetic, real) and their per-batch object counts.
 
@@ -132,7 +116,7 @@ def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDa
     """
     cfg = cfg.resolved()
     augment = None if cfg.augment == "none" else AugmentConfig(mode=cfg.augment)
-    depth = depth_source(cfg)
+    depth = depth_for_frames(cfg.depth, cfg.depth_options)
     sources = []
     for offset, (root, dataset, split) in enumerate(
         [
@@ -163,30 +147,6 @@ def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDa
     return sources, sizes
 
 
-def spread_subset(n: int, k: int | None, seed: int) -> list[int]:
-    """``k`` of ``range(n)``, one drawn (seeded) from each of ``k`` equal stretches, in order; all if
-    ``k`` is None or at least ``n``. Spread over the whole list (every scene of a split sorted by
-    scene is represented), unlike its first ``k``."""
-    if k is None or k >= n:
-        return list(range(n))
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(7,)))
-    edges = np.linspace(0, n, k + 1)
-    lo, hi = np.ceil(edges[:-1]).astype(int), np.ceil(edges[1:]).astype(int)
-    return [int(rng.integers(a, max(b, a + 1))) for a, b in zip(lo, hi, strict=True)]
-
-
-def validation_mask_source(cfg: DataConfig, model_extents: dict[str, np.ndarray] | None = None):
-    """The validation mask source of ``cfg`` (see :attr:`DataConfig.val_masks`)."""
-    kind = cfg.validation_masks()
-    if kind == "gt":
-        return GroundTruthMasks(model_extents)
-    if kind == "mrcnn":
-        return MrcnnMasks()
-    if kind == "segmentation":
-        return SegmentationMasks(cfg.val_masks_dir)
-    return perception.mask_source(kind, **cfg.val_masks_options)
-
-
 def build_validation_loader(cfg: DataConfig, num_workers: int = 0):
     """The validation frames (:attr:`DataConfig.val_frames`, spread out, seeded) with the configured
     mask source; None when no validation source is configured."""
@@ -196,8 +156,16 @@ def build_validation_loader(cfg: DataConfig, num_workers: int = 0):
     frames = nocs_frames(cfg.val_root, cfg.val_dataset, cfg.val_split)
     frames = [frames[i] for i in spread_subset(len(frames), cfg.val_frames, cfg.val_seed)]
     extents = split_model_extents(cfg.val_root, cfg.val_dataset, cfg.val_split, missing_ok=True)
-    masks = validation_mask_source(cfg, extents)
-    ds = TestDataset(frames, masks, depth_source(cfg), seed=cfg.val_seed, model_extents=extents)
+    masks = masks_for_frames(
+        cfg.val_masks,
+        cfg.val_masks_options,
+        dataset=cfg.val_dataset,
+        split=cfg.val_split,
+        masks_dir=cfg.val_masks_dir,
+        model_extents=extents,
+    )
+    depth = depth_for_frames(cfg.depth, cfg.depth_options)
+    ds = TestDataset(frames, masks, depth, seed=cfg.val_seed, model_extents=extents)
     return make_test_loader(ds, frames_per_batch=4, num_workers=num_workers)
 
 

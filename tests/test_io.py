@@ -8,14 +8,7 @@ import pickle
 import numpy as np
 import pytest
 
-from monodiff9d.data.io import (
-    UnsafePickleError,
-    atomic_open,
-    atomic_write_bytes,
-    load_pickle,
-    loads_pickle,
-    save_pickle,
-)
+from monodiff9d.io import UnsafePickleError, atomic_open, atomic_write_bytes, load_pickle, loads_pickle, save_pickle
 
 
 def test_real_pickles_load(real275_dir):
@@ -193,7 +186,7 @@ def test_atomic_open_replaces_only_on_success(tmp_path):
 
 
 def test_read_yaml_config_applies_dotted_overrides_and_names_the_file(tmp_path):
-    from monodiff9d.data.io import read_yaml_config
+    from monodiff9d.io import read_yaml_config
 
     path = tmp_path / "c.yaml"
     path.write_text("optim: {lr_max: 1.0e-4}\nseed: 3\n")

@@ -21,7 +21,7 @@ from monodiff9d import perception
 from monodiff9d.data.nocs import nocs_frames
 from monodiff9d.data.samples import mask_box
 from monodiff9d.perception import Instance, Segmenter
-from monodiff9d.perception.segment_maskrcnn import (
+from monodiff9d.perception.segment.maskrcnn import (
     COCO_TO_NOCS,
     MaskRCNNSegmenter,
     _check_keys,

@@ -14,7 +14,7 @@ detector's transform normalises ``[0, 1]`` pixels with mean ``127/255`` and std 
 that map) instead of ImageNet mean/std.
 
 :class:`SyntheticTrainedSegmenter` loads a checkpoint written by ``monodiff9d train-segmenter``
-(:mod:`monodiff9d.perception.segmenter_training`) with ``torch.load(weights_only=True)`` and implements
+(:mod:`monodiff9d.training.segmenter`) with ``torch.load(weights_only=True)`` and implements
 the :class:`~monodiff9d.perception.Segmenter` protocol. Nothing is downloaded, ever.
 """
 
@@ -36,7 +36,7 @@ from torch import nn
 import monodiff9d
 from monodiff9d.config_check import check_types
 from monodiff9d.data.categories import category
-from monodiff9d.model.checkpoint import atomic_torch_save, safe_torch_load
+from monodiff9d.io import atomic_torch_save, safe_torch_load
 from monodiff9d.perception.base import Instance
 
 __all__ = [
@@ -59,7 +59,7 @@ NUM_CLASSES = 7
 SEGMENTER_NAME = "synthetic-trained-maskrcnn"
 #: A weights file: ``{'format', 'version', 'model', 'config' (the net), 'provenance', 'step'}``.
 WEIGHTS_FORMAT = "monodiff9d-segmenter-v1"
-#: A training checkpoint (:mod:`~monodiff9d.perception.segmenter_training`): the same ``model``, the
+#: A training checkpoint (:mod:`~monodiff9d.training.segmenter`): the same ``model``, the
 #: whole training config under ``config`` (the net under ``config['net']``), optimiser, scheduler, RNG.
 TRAIN_FORMAT = "monodiff9d-segmenter-train-v1"
 #: Output channels of EfficientNet-Lite0's seven block stages (strides 2, 4, 8, 16, 16, 32, 32).

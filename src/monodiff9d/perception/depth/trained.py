@@ -1,7 +1,7 @@
 """A small monocular metric-depth network trained on the project's own synthetic scenes (``synthetic-trained``).
 
 The embedded default needs no downloaded weights: :class:`DepthNet` is trained by
-:mod:`monodiff9d.perception.depth_training` (``monodiff9d train-depth --config configs/depth.yaml``) on frames
+:mod:`monodiff9d.training.depth` (``monodiff9d train-depth --config configs/depth.yaml``) on frames
 made by ``monodiff9d synth`` (colour + rendered depth), and :class:`SyntheticTrainedDepth` runs it on an RGB image.
 
 The network (:class:`DepthNetConfig` holds every width):
@@ -50,9 +50,9 @@ from torch import nn
 import monodiff9d
 from monodiff9d.config_check import check_types
 from monodiff9d.geometry.camera import Intrinsics
-from monodiff9d.model.checkpoint import FORMAT as POSE_FORMAT
-from monodiff9d.model.checkpoint import TRAIN_FORMAT as POSE_TRAIN_FORMAT
-from monodiff9d.model.checkpoint import atomic_torch_save, safe_torch_load
+from monodiff9d.io import atomic_torch_save, safe_torch_load
+from monodiff9d.model.weights import FORMAT as POSE_FORMAT
+from monodiff9d.model.weights import TRAIN_FORMAT as POSE_TRAIN_FORMAT
 from monodiff9d.perception.base import check_depth_output
 
 __all__ = [
@@ -71,7 +71,7 @@ __all__ = [
 
 #: A weights file: ``{'format', 'version', 'model': state_dict, 'config': DepthNetConfig dict, 'training': {...}}``.
 DEPTH_FORMAT = "monodiff9d-depth-weights-v1"
-#: A training checkpoint of :mod:`~monodiff9d.perception.depth_training` (the same fields plus the optimiser...).
+#: A training checkpoint of :mod:`~monodiff9d.training.depth` (the same fields plus the optimiser...).
 DEPTH_TRAIN_FORMAT = "monodiff9d-depth-train-v1"
 ENCODERS: tuple[str, ...] = ("efficientnet_lite0", "tiny_cnn")
 #: Channels of the five EfficientNet-Lite0 levels (strides 2, 4, 8, 16, 32).

@@ -1,4 +1,4 @@
-"""Training and evaluation of the ``synthetic-trained`` depth network (:mod:`~monodiff9d.perception.depth_trained`).
+"""Training and evaluation of the ``synthetic-trained`` depth network (:mod:`~monodiff9d.perception.depth.trained`).
 
 ``monodiff9d train-depth --config configs/depth.yaml`` runs :class:`DepthTrainer` on :class:`DepthTrainConfig`:
 
@@ -48,11 +48,10 @@ import monodiff9d
 from monodiff9d.config_check import check_types
 from monodiff9d.data.augment import AugmentConfig, color_jitter
 from monodiff9d.data.frames import BACKGROUND_ID, DATA_ENV, FrameRef
-from monodiff9d.data.io import read_yaml_config
 from monodiff9d.data.nocs import nocs_frames
-from monodiff9d.model.checkpoint import atomic_torch_save, git_commit, safe_torch_load
+from monodiff9d.io import atomic_torch_save, read_yaml_config, safe_torch_load
 from monodiff9d.perception.base import DepthEstimator
-from monodiff9d.perception.depth_trained import (
+from monodiff9d.perception.depth.trained import (
     DEPTH_TRAIN_FORMAT,
     DepthNet,
     DepthNetConfig,
@@ -61,6 +60,7 @@ from monodiff9d.perception.depth_trained import (
     net_input_rgb,
     save_depth_weights,
 )
+from monodiff9d.provenance import git_commit
 from monodiff9d.training.interrupt import StopRequest, TrainingInterrupted
 
 __all__ = [
@@ -83,7 +83,7 @@ class DepthTrainConfig:
     """Everything a depth training run needs; saved into every checkpoint.
 
     Attributes:
-        net: the network (:class:`~monodiff9d.perception.depth_trained.DepthNetConfig`).
+        net: the network (:class:`~monodiff9d.perception.depth.trained.DepthNetConfig`).
         data_root: the dataset root (None: ``$MONODIFF9D_DATA``); ``dataset`` / ``split`` the training frames
             (``synthetic``: the project's generated scenes); ``max_frames`` a spread-out subset (None: all).
         val_root, val_dataset, val_split, val_frames: the validation frames scored every ``val_every`` steps (a

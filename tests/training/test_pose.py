@@ -15,10 +15,10 @@ import torch
 
 from monodiff9d.cli.main import main
 from monodiff9d.diffusion.config import preset as diffusion_preset
-from monodiff9d.model.checkpoint import load_checkpoint
 from monodiff9d.model.config import ModelConfig
+from monodiff9d.model.weights import load_checkpoint
 from monodiff9d.training.config import DataConfig, OptimConfig, TrainConfig
-from monodiff9d.training.trainer import Trainer
+from monodiff9d.training.pose import Trainer
 from tiny_models import TINY_MODEL
 
 # A deliberately small network so these tests stay quick; the compact preset's layout otherwise.
@@ -115,7 +115,7 @@ def test_ddp_two_cpu_processes(tiny_synth, tmp_path):
         textwrap.dedent(f"""
         import json, torch, torch.distributed as dist
         from monodiff9d.training.config import TrainConfig
-        from monodiff9d.training import trainer as T
+        from monodiff9d.training import pose as T
         d = json.load(open({str(tmp_path / "cfg.json")!r}))
         d["model"] = {{"preset": "compact", **d["model"]}}
         d["diffusion"] = {{"preset": "paper", **d["diffusion"]}}
@@ -196,8 +196,8 @@ def test_rgb_backbone_starts_from_resnet18_weights(tiny_synth, tmp_path):
 
 
 def test_rgb_backbone_init_imagenet_loads_the_packaged_lite0(tiny_synth, tmp_path):
+    from monodiff9d.io import safe_torch_load
     from monodiff9d.model.backbones import packaged_lite0_weights
-    from monodiff9d.model.checkpoint import safe_torch_load
 
     model = ModelConfig.preset("compact", **TINY, rgb_backbone="efficientnet_lite0")
     tr = Trainer(tiny_config(tiny_synth, tmp_path / "o", model=model, rgb_backbone_init="imagenet"))

@@ -17,12 +17,8 @@ transformers = pytest.importorskip("transformers")
 
 from monodiff9d import perception  # noqa: E402
 from monodiff9d.geometry.camera import Intrinsics  # noqa: E402
-from monodiff9d.perception.depth_transformers import (  # noqa: E402
-    DepthAnythingMetricEstimator,
-    Dinov2DptEstimator,
-    ZoeDepthEstimator,
-)
-from monodiff9d.perception.sources import EstimatorDepth  # noqa: E402
+from monodiff9d.perception.adapters import EstimatorDepth  # noqa: E402
+from monodiff9d.perception.depth.transformers import DepthAnythingMetricEstimator, Dinov2DptEstimator, ZoeDepthEstimator  # noqa: E402
 
 H, W = 45, 61  # odd, non-square: padding and resizing are not symmetric
 DINOV2_MEAN, DINOV2_STD = (123.675, 116.28, 103.53), (58.395, 57.12, 57.375)

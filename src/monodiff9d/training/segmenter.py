@@ -1,4 +1,4 @@
-"""Training the ``synthetic-trained`` Mask R-CNN (:mod:`~monodiff9d.perception.segment_trained`) on
+"""Training the ``synthetic-trained`` Mask R-CNN (:mod:`~monodiff9d.perception.segment.trained`) on
 generated scenes: ``monodiff9d train-segmenter --config configs/segmenter.yaml``.
 
 * :class:`SegmenterTrainConfig`: the run (a frozen dataclass, read from YAML by :func:`load_segmenter_config`
@@ -13,7 +13,7 @@ generated scenes: ``monodiff9d train-segmenter --config configs/segmenter.yaml``
   clipping; atomic checkpoints ``out_dir/checkpoints/{step_XXXXXXXX,last}.pt`` (model, optimiser,
   scheduler, RNG, config, provenance) and ``out_dir/segmenter.pt`` (the weights the segmenter
   loads); an exact ``resume``; ``train_log.csv`` and, with a validation split, ``val_log.csv``
-  (mask AP50 / recall50, :mod:`~monodiff9d.perception.mask_eval`).
+  (mask AP50 / recall50, :mod:`~monodiff9d.perception.segment.evaluate`).
 
 Reproducibility: the data draws depend on (seed, sample index) only, the global torch RNG (the RPN
 and RoI samplers draw from it) is checkpointed, so a resumed run continues the same loss curve.
@@ -37,11 +37,10 @@ import torch
 import monodiff9d
 from monodiff9d.config_check import check_types
 from monodiff9d.data.frames import DATA_ENV, FrameRef
-from monodiff9d.data.io import read_yaml_config
 from monodiff9d.data.nocs import NocsFrameRef, nocs_frames, split_model_extents
-from monodiff9d.model.checkpoint import atomic_torch_save, git_commit, safe_torch_load
-from monodiff9d.perception.mask_eval import MaskEvaluation, evaluate_segmenter
-from monodiff9d.perception.segment_trained import (
+from monodiff9d.io import atomic_torch_save, read_yaml_config, safe_torch_load
+from monodiff9d.perception.segment.evaluate import MaskEvaluation, evaluate_segmenter
+from monodiff9d.perception.segment.trained import (
     NUM_CLASSES,
     TRAIN_FORMAT,
     SegmenterNetConfig,
@@ -49,6 +48,7 @@ from monodiff9d.perception.segment_trained import (
     predict_instances,
     save_segmenter_weights,
 )
+from monodiff9d.provenance import git_commit
 from monodiff9d.training.interrupt import StopRequest, TrainingInterrupted, ignore_sigint_in_worker
 
 __all__ = [
