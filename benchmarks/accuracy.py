@@ -46,9 +46,9 @@ from monodiff9d.data.sources import DepthFile, GroundTruthMasks, SensorDepth
 from monodiff9d.evaluation.metrics import evaluate
 from monodiff9d.io import atomic_write_text
 from monodiff9d.pipeline import MonoDiff9DPipeline, frame_results
-from monodiff9d.training.config import load_config
 from monodiff9d.training.interrupt import stop_on_signals
-from monodiff9d.training.pose import Trainer
+from monodiff9d.training.loop import Trainer
+from monodiff9d.training.pose import PoseTrainConfig, PoseTraining
 
 REPO = Path(__file__).resolve().parents[1]
 DOCS = REPO / "docs"
@@ -60,7 +60,7 @@ LABELS = dict(zip(METRICS, ("3D50", "3D75", "10cm", "10°", "10°10cm", "5°5cm"
 #: depth name -> the data.depth value: the sensor, or the precomputed files' suffix
 DEPTHS = {"sensor": "sensor", "simlvm": "simlvm_depth.npy", "trained": "trained_depth.npy"}
 
-#: run name -> (model overrides, depth, extra TrainConfig fields, what it tests)
+#: run name -> (model overrides, depth, extra PoseTrainConfig fields, what it tests)
 RUNS: dict[str, tuple[dict, str, dict, str]] = {
     "diffusion-sensor": ({}, "sensor", {}, "the compact default, sensor depth (RGB-D upper bound)"),
     "diffusion-simlvm": ({}, "simlvm", {}, "simulated monocular depth"),
@@ -148,7 +148,7 @@ def train_config(name: str, seed: int, work: Path, steps: int | None = None):
         **{f"model.{k}": v for k, v in model.items()},
         **extra,
     }
-    return load_config(REPO / "configs" / "compact.yaml", sets)
+    return PoseTrainConfig.load(REPO / "configs" / "compact.yaml", sets)
 
 
 def config_key(cfg) -> dict:
@@ -207,7 +207,7 @@ def run_one(name: str, seed: int, work: Path, steps: int | None) -> dict:
     resume = last if last.is_file() else None
     t0 = time.perf_counter()
     try:
-        trainer = Trainer(cfg, resume=resume)
+        trainer = Trainer(PoseTraining(cfg), resume=resume)
     except (OSError, ValueError) as e:
         if resume is None:
             raise

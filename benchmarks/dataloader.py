@@ -50,14 +50,14 @@ def loader_rate(datasets, workers: int, batches: int, seed: int = 0) -> float:
 def fed_check(datasets, steps: int, preset: str) -> dict:
     """Time the real training step (:meth:`Trainer.train_step`, ``preset`` network) fed by 2 workers."""
     from monodiff9d.model.config import ModelConfig
-    from monodiff9d.training.config import DataConfig, TrainConfig
-    from monodiff9d.training.pose import Trainer
+    from monodiff9d.training.loop import Trainer
+    from monodiff9d.training.pose import DataConfig, PoseTrainConfig, PoseTraining
 
     with tempfile.TemporaryDirectory() as out:
-        cfg = TrainConfig(
+        cfg = PoseTrainConfig(
             model=ModelConfig.preset(preset), data=DataConfig(synthetic_root=out), out_dir=out, tensorboard=False
         )
-        trainer = Trainer(cfg)
+        trainer = Trainer(PoseTraining(cfg))
     loader = make_train_loader(
         datasets, BATCH, batches_per_epoch=steps + 2, seed=1, num_workers=2, persistent_workers=False
     )

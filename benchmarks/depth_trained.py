@@ -8,9 +8,10 @@ Run: ``.venv/bin/python benchmarks/depth_trained.py [--config configs/depth.yaml
   is missing it is generated first (``monodiff9d synth``: train 40 scenes x 5 frames, seed 100; val 8 x 5, seed
   101, in a child process).
 * Model: ``--checkpoint`` when given; else ``<out_dir>/depth_net.pt`` when it was trained with this very config
-  for all of ``max_steps``; else the config is trained (``DepthTrainer``, resuming ``<out_dir>/checkpoints/last.pt``
-  when it belongs to the same network), about 15-23 minutes on a 2-core CPU for configs/depth.yaml (an estimate).
-* Scores (:func:`monodiff9d.training.depth.evaluate_depth`, at 640x480, against the sensor depth): AbsRel,
+  for all of ``max_steps``; else the config is trained (``Trainer(DepthTraining(cfg))``, resuming
+  ``<out_dir>/checkpoints/last.pt`` when it belongs to the same run), about 15-23 minutes on a 2-core CPU for
+  configs/depth.yaml (an estimate).
+* Scores (:func:`monodiff9d.perception.depth.evaluate.evaluate_depth`, at 640x480, against the sensor depth): AbsRel,
   RMSE (m), the mean |error| of the object pixels under the ground-truth masks (cm) and the median scale ratio
   (estimate / sensor), on every frame of the held-out val split (another seed than the training split), on a
   spread-out subset of the training frames (the gap shows over-fitting), and on the one REAL275 test frame of
@@ -33,17 +34,12 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 from _docs import DOCS, machine, median_time, update_section
 from monodiff9d.data.nocs import nocs_frames
+from monodiff9d.data.subsets import evenly_spaced
 from monodiff9d.io import safe_torch_load
-from monodiff9d.perception.depth.trained import SyntheticTrainedDepth
-from monodiff9d.training.depth import (
-    WEIGHTS_NAME,
-    DepthMetrics,
-    DepthTrainConfig,
-    DepthTrainer,
-    evaluate_depth,
-    load_depth_config,
-    spread_indices,
-)
+from monodiff9d.perception.depth.evaluate import DepthMetrics, evaluate_depth
+from monodiff9d.perception.depth.trained import DEPTH_TRAIN_FORMAT, SyntheticTrainedDepth
+from monodiff9d.training.depth import WEIGHTS_NAME, DepthTrainConfig, DepthTraining
+from monodiff9d.training.loop import Trainer
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("MONODIFF9D_SHARED", REPO.parent / "shared"))
@@ -84,13 +80,16 @@ def trained_checkpoint(cfg: DepthTrainConfig) -> tuple[Path, float | None]:
     resume = None
     if last.is_file():
         ck = safe_torch_load(last)
-        if ck.get("config") == cfg.net.to_dict() and ck.get("training", {}).get("train_config") == resolved:
+        if ck.get("format") == DEPTH_TRAIN_FORMAT and ck.get("config") == resolved:
             resume = last
     from tqdm import tqdm
 
     t0 = time.perf_counter()
-    trainer = DepthTrainer(cfg, resume=resume, progress=lambda total, initial: tqdm(total=total, initial=initial))
-    print(f"training {cfg.net.encoder} from step {trainer.step} to {cfg.max_steps} on {len(trainer.frames)} frames")
+    task = DepthTraining(cfg)
+    trainer = Trainer(
+        task, resume=resume, progress=lambda total, initial, **kw: tqdm(total=total, initial=initial, **kw)
+    )
+    print(f"training {cfg.net.encoder} from step {trainer.step} to {cfg.max_steps} on {len(task.frames)} frames")
     trainer.fit()
     return weights, time.perf_counter() - t0
 
@@ -129,7 +128,7 @@ def main() -> int:
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args()
 
-    cfg = load_depth_config(args.config, dict(args.overrides)).resolved()
+    cfg = DepthTrainConfig.load(args.config, dict(args.overrides)).resolved()
     if cfg.data_root is None or cfg.val_split is None:
         ap.error("the config needs a data_root and a val_split (the held-out split)")
     root = Path(cfg.data_root)
@@ -145,7 +144,7 @@ def main() -> int:
 
     train_frames = nocs_frames(root, cfg.dataset, cfg.split)
     val_frames = nocs_frames(cfg.val_root, cfg.val_dataset, cfg.val_split)
-    train_sub = [train_frames[i] for i in spread_indices(len(train_frames), args.train_eval_frames)]
+    train_sub = [train_frames[i] for i in evenly_spaced(len(train_frames), args.train_eval_frames)]
     real_frames = nocs_frames(args.real_root, "Real", "test", discover=True)
 
     results = {

@@ -38,8 +38,8 @@ from monodiff9d.data.subsets import spread_subset
 from monodiff9d.diffusion.config import preset as diffusion_preset
 from monodiff9d.io import atomic_write_text
 from monodiff9d.model.config import ModelConfig
-from monodiff9d.training.config import DataConfig, OptimConfig, TrainConfig
-from monodiff9d.training.pose import Trainer
+from monodiff9d.training.loop import Trainer
+from monodiff9d.training.pose import DataConfig, OptimConfig, PoseTrainConfig, PoseTraining
 from monodiff9d.training.validate import validate
 
 DOCS = Path(__file__).resolve().parents[1] / "docs"
@@ -152,8 +152,8 @@ def own_errors(result) -> dict[str, float]:
 class CurveTrainer(Trainer):
     """Scores the val split *and* the training frames at every validation step."""
 
-    def __init__(self, cfg: TrainConfig, train_eval, val_eval) -> None:
-        super().__init__(cfg)
+    def __init__(self, cfg: PoseTrainConfig, train_eval, val_eval) -> None:
+        super().__init__(PoseTraining(cfg))
         self.train_eval, self.val_eval = train_eval, val_eval
         self.curve: list[dict] = []
         self.t0 = time.perf_counter()
@@ -171,7 +171,7 @@ class CurveTrainer(Trainer):
         self.curve.append(row)
         print(json.dumps(row), flush=True)
         self.t0 = time.perf_counter() - row["train_s"]  # evaluation time is not training time
-        return out
+        return out.headline()["mean"]  # the val split's row of val_log.csv
 
 
 def centroid_reference(root: Path) -> dict:
@@ -199,8 +199,8 @@ def centroid_reference(root: Path) -> dict:
     return {**{m: head[m] for m in METRICS}, **own_errors(result)}
 
 
-def build_config(name: str, args) -> tuple[TrainConfig, dict]:
-    """The TrainConfig of configuration ``name`` and its run settings (the ``_`` keys)."""
+def build_config(name: str, args) -> tuple[PoseTrainConfig, dict]:
+    """The PoseTrainConfig of configuration ``name`` and its run settings (the ``_`` keys)."""
     model_over, diff, _ = CONFIGS[name]
     diff, model_over = dict(diff), dict(model_over)
     run = {k: model_over.pop(k) for k in list(model_over) if k.startswith("_")}
@@ -208,7 +208,7 @@ def build_config(name: str, args) -> tuple[TrainConfig, dict]:
     run.setdefault("_data", (args.train_scenes, args.frames))
     steps = run.get("_steps", args.steps)
     model = ModelConfig.preset("compact", **{**model_over, **args.model})
-    cfg = TrainConfig(
+    cfg = PoseTrainConfig(
         model=model,
         diffusion=diffusion_preset(diff.pop("preset"), **diff),
         data=DataConfig(
@@ -241,7 +241,7 @@ def train_root(args, data: tuple[int, int]) -> Path:
     return args.work / f"data-{data[0]}x{data[1]}"
 
 
-def config_key(cfg: TrainConfig) -> dict:
+def config_key(cfg: PoseTrainConfig) -> dict:
     """The configuration as JSON gives it back (tuples become lists): what a cached result must match."""
     return json.loads(json.dumps(cfg.to_dict()))
 

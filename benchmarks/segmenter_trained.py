@@ -7,7 +7,7 @@ writes the ``segmenter_trained`` section of docs/benchmarks.md.
    (``val_split``, which must come from another generator seed than the training split) are
    generated with ``monodiff9d synth`` in a child process when missing (sizes and seeds below; the
    renderer's Mesa LLVM must not share a process with torchvision.ops).
-2. Training: ``SegmenterTrainer.fit()`` with the config (resumed from ``out_dir/checkpoints/last.pt``
+2. Training: ``Trainer(SegmenterTraining(cfg)).fit()`` with the config (resumed from ``out_dir/checkpoints/last.pt``
    when present), unless ``--checkpoint`` names a model to score instead.
 3. Scores (:mod:`monodiff9d.perception.segment.evaluate`, class-aware, masks at IoU 0.5): mask AP50 over
    every detection above 0.05, recall50 over the detections with score >= 0.5 (the segmenter's
@@ -35,7 +35,8 @@ from monodiff9d.data.nocs import nocs_frames, read_mrcnn, results_path, split_mo
 from monodiff9d.perception import Instance
 from monodiff9d.perception.segment.evaluate import MaskEvaluation, evaluate_masks, ground_truth_instances, mask_iou
 from monodiff9d.perception.segment.trained import SyntheticTrainedSegmenter
-from monodiff9d.training.segmenter import SegmenterTrainer, load_segmenter_config
+from monodiff9d.training.loop import Trainer
+from monodiff9d.training.segmenter import SegmenterTrainConfig, SegmenterTraining
 
 REPO = Path(__file__).resolve().parents[1]
 CATEGORY_ORDER = ("bottle", "bowl", "camera", "can", "laptop", "mug")
@@ -117,7 +118,7 @@ def main() -> None:
     ap.add_argument("--no-docs", action="store_true", help="print the section, do not write docs/benchmarks.md")
     args = ap.parse_args()
 
-    cfg = load_segmenter_config(args.config, dict(args.overrides)).resolved()
+    cfg = SegmenterTrainConfig.load(args.config, dict(args.overrides)).resolved()
     root = Path(cfg.data_root)
     ensure_split(root, cfg.split, args.train_scenes, args.train_frames, args.train_seed, args.workers)
     val_root = Path(cfg.val_root)
@@ -129,7 +130,7 @@ def main() -> None:
     train_s = None
     if args.checkpoint is None:
         last = Path(cfg.out_dir) / "checkpoints" / "last.pt"
-        trainer = SegmenterTrainer(cfg, resume=last if last.is_file() else None)
+        trainer = Trainer(SegmenterTraining(cfg), resume=last if last.is_file() else None)
         start = trainer.step
         t0 = time.perf_counter()
         trainer.fit()

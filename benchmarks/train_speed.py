@@ -31,18 +31,27 @@ from learning import PATCH_STEM
 SRC = Path(__file__).resolve().parents[1] / "src"
 SAME = "same recipe: compact, paper diffusion, 2 workers"
 
+# Runs in the tree under test and in the baseline tree: the training API of either (the harness's since
+# training/loop.py; before it, training/trainer.py's Trainer).
 RUN = r"""
 import json, sys, time
-from monodiff9d.training.config import TrainConfig
-from monodiff9d.training.pose import Trainer
 spec = json.loads(sys.argv[1])
 times = []
 class Bar:
     def update(self, n): times.append(time.perf_counter())
     def set_postfix(self, **kw): pass
     def close(self): pass
-cfg = TrainConfig.from_dict(spec["config"])
-Trainer(cfg, progress=lambda total, initial: Bar()).fit()
+try:
+    from monodiff9d.training.loop import Trainer
+    from monodiff9d.training.pose import PoseTrainConfig, PoseTraining
+    def train(progress):
+        Trainer(PoseTraining(PoseTrainConfig.from_dict(spec["config"])), progress=progress).fit()
+except ImportError:
+    from monodiff9d.training.config import TrainConfig
+    from monodiff9d.training.trainer import Trainer
+    def train(progress):
+        Trainer(TrainConfig.from_dict(spec["config"]), progress=progress).fit()
+train(lambda total, initial, **kw: Bar())
 w = spec["warmup"]
 print(json.dumps({"step_s": (times[-1] - times[w - 1]) / (len(times) - w)}))
 """

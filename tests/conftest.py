@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from segmenter_fixtures import seg_root, seg_trained  # noqa: F401  (fixtures shared by two test folders)
 from tiny_models import tiny_pose_net
 
 REPO = Path(__file__).resolve().parents[1]

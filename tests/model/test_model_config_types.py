@@ -7,7 +7,7 @@ import pytest
 
 from monodiff9d.diffusion.config import DiffusionConfig
 from monodiff9d.model.config import ModelConfig
-from monodiff9d.training.config import TrainConfig
+from monodiff9d.training.pose import PoseTrainConfig
 
 
 @pytest.mark.parametrize(
@@ -26,7 +26,7 @@ from monodiff9d.training.config import TrainConfig
 )
 def test_bad_values_name_their_key(section, kw, message):
     with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(".", r"\.")):
-        TrainConfig.from_dict({section: {"preset": "compact" if section == "model" else "x0", **kw}})
+        PoseTrainConfig.from_dict({section: {"preset": "compact" if section == "model" else "x0", **kw}})
 
 
 def test_the_presets_and_their_round_trip_pass():

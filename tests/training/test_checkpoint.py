@@ -43,10 +43,17 @@ def test_resume_is_exact(tmp_path):
     gen = torch.Generator().manual_seed(1)
     first = _train(model, opt, sched, 7, gen)
     path = save_training_checkpoint(
-        tmp_path / "ck.pt", model=model, optimizer=opt, scheduler=sched, step=7, config={"a": 1}, generators={"g": gen}
+        tmp_path / "ck.pt",
+        format="test-train-v1",
+        model=model,
+        optimizer=opt,
+        scheduler=sched,
+        step=7,
+        config={"a": 1},
+        generators={"g": gen},
     )
     model2, opt2, sched2 = _setup()
-    ck = load_training_checkpoint(path)
+    ck = load_training_checkpoint(path, "test-train-v1")
     model2.load_state_dict(ck["model"])
     opt2.load_state_dict(ck["optimizer"])
     sched2.load_state_dict(ck["scheduler"])
@@ -60,8 +67,20 @@ def test_resume_is_exact(tmp_path):
 
 def test_wrong_format_is_refused(tmp_path):
     torch.save({"something": 1}, tmp_path / "other.pt")
-    with pytest.raises(ValueError, match="not a monodiff9d training checkpoint"):
-        load_training_checkpoint(tmp_path / "other.pt")
+    with pytest.raises(
+        ValueError, match=r"other\.pt: not a checkpoint of this training run \(expected format 'a-v1', "
+    ):
+        load_training_checkpoint(tmp_path / "other.pt", "a-v1")
+    model, opt, sched = _setup()
+    kw = dict(model=model, optimizer=opt, scheduler=sched, step=0, config={})
+    save_training_checkpoint(tmp_path / "b.pt", format="b-v1", **kw)
+    with pytest.raises(ValueError, match=r"b\.pt: not a checkpoint of this training run .*got 'b-v1'"):
+        load_training_checkpoint(tmp_path / "b.pt", "a-v1")
+    with pytest.raises(ValueError, match=r"b\.pt: format 'b-v1': made before the change"):
+        load_training_checkpoint(tmp_path / "b.pt", "a-v1", old_formats={"b-v1": "made before the change"})
+    torch.save({"format": "a-v1", "model": {}}, tmp_path / "damaged.pt")
+    with pytest.raises(ValueError, match=r"damaged\.pt: a damaged checkpoint \(no 'optimizer'\)"):
+        load_training_checkpoint(tmp_path / "damaged.pt", "a-v1")
 
 
 class _Evil:
@@ -87,7 +106,9 @@ def test_unsafe_checkpoint_is_refused(tmp_path):
 
 def test_atomic_write_leaves_no_temporary(tmp_path):
     model, opt, sched = _setup()
-    save_training_checkpoint(tmp_path / "c.pt", model=model, optimizer=opt, scheduler=sched, step=0, config={})
+    save_training_checkpoint(
+        tmp_path / "c.pt", format="test-train-v1", model=model, optimizer=opt, scheduler=sched, step=0, config={}
+    )
     assert [p.name for p in tmp_path.iterdir()] == ["c.pt"]
 
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from monodiff9d.training.config import DataConfig, OptimConfig, TrainConfig, load_config
+from monodiff9d.training.pose import DataConfig, OptimConfig, PoseTrainConfig
 
 
 @pytest.mark.parametrize(
@@ -45,19 +45,19 @@ def test_wrong_types_name_the_file_and_the_key(tmp_path, text, message):
     f = tmp_path / "bad.yaml"
     f.write_text(text)
     with pytest.raises(ValueError, match=r"^" + str(f).replace(".", r"\.") + ": " + message):
-        load_config(f)
+        PoseTrainConfig.load(f)
 
 
 @pytest.mark.parametrize("device", [None, "cpu", "cuda", "cuda:1", "mps", "cpu:0"])
 def test_known_devices_pass(device):
-    assert TrainConfig(device=device).device == device
+    assert PoseTrainConfig(device=device).device == device
 
 
 def test_right_types_pass_and_paths_become_strings(tmp_path):
     assert OptimConfig(lr_min=1, lr_max=2, betas=(0.9, 1)).lr_max == 2  # an int is a number
     data = DataConfig(synthetic_root=tmp_path, batch_sizes=(0, 3))
     assert data.synthetic_root == str(tmp_path) and isinstance(data.synthetic_root, str)
-    assert TrainConfig(out_dir=Path("runs/x")).out_dir == "runs/x"
+    assert PoseTrainConfig(out_dir=Path("runs/x")).out_dir == "runs/x"
 
 
 @pytest.mark.parametrize(
@@ -75,13 +75,15 @@ def test_set_into_a_value_names_the_key(tmp_path, file, key, message):
     f = tmp_path / "c.yaml"
     f.write_text(file)
     with pytest.raises(ValueError, match=r"c\.yaml: " + message):
-        load_config(f, {key: 1})
+        PoseTrainConfig.load(f, {key: 1})
 
 
 def test_set_into_sections_still_works(tmp_path):
     f = tmp_path / "c.yaml"
     f.write_text("data: null\n")
-    cfg = load_config(f, {"data.num_workers": 0, "data.depth_options.suffix": "_d.npy", "data.depth": "precomputed"})
+    cfg = PoseTrainConfig.load(
+        f, {"data.num_workers": 0, "data.depth_options.suffix": "_d.npy", "data.depth": "precomputed"}
+    )
     assert cfg.data.num_workers == 0 and cfg.data.depth_options == {"suffix": "_d.npy"}
 
 

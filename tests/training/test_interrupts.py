@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from test_pose import tiny_config
+from test_pose import pose_trainer, tiny_config
 
 from monodiff9d.cli.main import main
 from monodiff9d.model.weights import load_checkpoint
@@ -34,7 +34,6 @@ from monodiff9d.training.interrupt import (
     raise_on_signals,
     stop_on_signals,
 )
-from monodiff9d.training.pose import Trainer
 from tiny_models import TINY_DEPTH_SETS, TINY_MODEL
 
 REPO = Path(__file__).resolve().parents[2]
@@ -172,7 +171,7 @@ class _StopAt:
     def __init__(self, stop: StopRequest, at: int, signum: int = signal.SIGTERM) -> None:
         self.stop, self.at, self.signum = stop, at, signum
 
-    def __call__(self, total: int, initial: int):
+    def __call__(self, total: int, initial: int, **kw):
         self.n = initial
         return self
 
@@ -192,14 +191,14 @@ def test_a_stop_request_checkpoints_that_step_once_and_a_request_at_the_end_fini
     stop = StopRequest()
     cfg = tiny_config(tiny_synth, tmp_path / "a", max_steps=5, ckpt_every=3)
     with pytest.raises(TrainingInterrupted) as e:
-        Trainer(cfg, progress=_StopAt(stop, 3)).fit(stop=stop)
+        pose_trainer(cfg, progress=_StopAt(stop, 3)).fit(stop=stop)
     assert (e.value.step, e.value.signum, e.value.exit_code) == (3, signal.SIGTERM, 143)
     assert isinstance(e.value, KeyboardInterrupt)
     assert e.value.checkpoint == tmp_path / "a/checkpoints/step_00000003.pt" and e.value.checkpoint.is_file()
     assert sorted(p.name for p in (tmp_path / "a/checkpoints").iterdir()) == ["last.pt", "step_00000003.pt"]
     # a stop asked for at the last step: the run is complete, so it finishes (and exports its weights)
     stop = StopRequest()
-    logs = Trainer(cfg, resume=e.value.checkpoint, progress=_StopAt(stop, 5)).fit(stop=stop)
+    logs = pose_trainer(cfg, resume=e.value.checkpoint, progress=_StopAt(stop, 5)).fit(stop=stop)
     assert [s.step for s in logs] == [4, 5] and (tmp_path / "a/model.pt").is_file()
 
 

@@ -28,6 +28,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from test_pose import pose_trainer
 
 from monodiff9d.data.categories import category
 from monodiff9d.data.loaders import TestDataset, make_test_loader
@@ -38,8 +39,8 @@ from monodiff9d.geometry.rotations import geodesic_angle, project_to_so3, y_axis
 from monodiff9d.geometry.symmetry import is_y_symmetric
 from monodiff9d.model.config import ModelConfig
 from monodiff9d.pipeline import MonoDiff9DPipeline
-from monodiff9d.training.config import DataConfig, OptimConfig, TrainConfig
-from monodiff9d.training.pose import Trainer
+from monodiff9d.training.loop import Trainer
+from monodiff9d.training.pose import DataConfig, OptimConfig, PoseTrainConfig
 
 STEPS = 300
 
@@ -70,7 +71,7 @@ def object_errors(trainer: Trainer, root) -> dict[str, float]:
 
 @pytest.mark.slow
 def test_the_papers_objective_learns_the_training_objects(tiny_synth, tmp_path):
-    cfg = TrainConfig(
+    cfg = PoseTrainConfig(
         model=ModelConfig.preset("compact"),
         diffusion=diffusion_preset("paper"),  # epsilon, official loss, linear betas, DDIM [500, 0], x0 clip
         data=DataConfig(
@@ -88,7 +89,7 @@ def test_the_papers_objective_learns_the_training_objects(tiny_synth, tmp_path):
         ckpt_every=STEPS,
         tensorboard=False,
     )
-    trainer = Trainer(cfg)
+    trainer = pose_trainer(cfg)
     before = object_errors(trainer, tiny_synth)
     logs = trainer.fit()
     after = object_errors(trainer, tiny_synth)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from test_pose import pose_trainer
 
 from monodiff9d.data.categories import category
 from monodiff9d.data.loaders import SampleKey, collate_objects
@@ -21,15 +22,14 @@ from monodiff9d.geometry.rotations import geodesic_angle, y_axis_angle
 from monodiff9d.geometry.symmetry import is_y_symmetric
 from monodiff9d.model.config import ModelConfig
 from monodiff9d.pipeline import MonoDiff9DPipeline
-from monodiff9d.training.config import DataConfig, OptimConfig, TrainConfig
-from monodiff9d.training.pose import Trainer, build_training_datasets
+from monodiff9d.training.pose import DataConfig, OptimConfig, PoseTrainConfig, build_training_datasets
 
 STEPS = 300
 
 
 @pytest.mark.slow
 def test_compact_model_overfits_a_tiny_generated_set(tiny_synth, tmp_path):
-    cfg = TrainConfig(
+    cfg = PoseTrainConfig(
         model=ModelConfig.preset("compact"),
         diffusion=diffusion_preset("paper", prediction_type="sample", project_rotation=True),
         data=DataConfig(synthetic_root=str(tiny_synth), augment="none", batch_sizes=(8,), num_workers=0),
@@ -38,11 +38,11 @@ def test_compact_model_overfits_a_tiny_generated_set(tiny_synth, tmp_path):
         tensorboard=False,
         val_every=None,
     )
-    trainer = Trainer(cfg)
+    trainer = pose_trainer(cfg)
     (source,), _ = build_training_datasets(cfg.data, cfg.seed)
     objects = [source[SampleKey(0, i, 0, i)] for i in range(4)]  # one object from each of 4 frames
     batch = collate_objects(objects * 2)  # each object twice per batch, with its own noise and timestep
-    losses = [trainer.train_step(batch) for _ in range(STEPS)]
+    losses = [trainer.train_step(batch)[0] for _ in range(STEPS)]
     assert np.mean(losses[-20:]) < np.mean(losses[:10]) / 10
 
     clean = collate_objects(objects)

@@ -1,4 +1,5 @@
-"""The training loop: exact resume, DDP on the CPU (gloo, two processes), logs, validation, CLI."""
+"""Training the pose network through the harness: exact resume, DDP on the CPU (gloo, two processes), logs,
+validation, the weights file, the CLI."""
 
 from __future__ import annotations
 
@@ -17,15 +18,15 @@ from monodiff9d.cli.main import main
 from monodiff9d.diffusion.config import preset as diffusion_preset
 from monodiff9d.model.config import ModelConfig
 from monodiff9d.model.weights import load_checkpoint
-from monodiff9d.training.config import DataConfig, OptimConfig, TrainConfig
-from monodiff9d.training.pose import Trainer
+from monodiff9d.training.loop import Trainer
+from monodiff9d.training.pose import DataConfig, OptimConfig, PoseTrainConfig, PoseTraining
 from tiny_models import TINY_MODEL
 
 # A deliberately small network so these tests stay quick; the compact preset's layout otherwise.
 TINY = TINY_MODEL
 
 
-def tiny_config(root, out_dir, **kw) -> TrainConfig:
+def tiny_config(root, out_dir, **kw) -> PoseTrainConfig:
     base = dict(
         model=ModelConfig.preset("compact", **TINY),
         diffusion=diffusion_preset("paper"),
@@ -39,13 +40,20 @@ def tiny_config(root, out_dir, **kw) -> TrainConfig:
         tensorboard=False,
     )
     base.update(kw)
-    return TrainConfig(**base)
+    return PoseTrainConfig(**base)
+
+
+def pose_trainer(cfg: PoseTrainConfig, **kw) -> Trainer:
+    """The harness on the pose network's task."""
+    return Trainer(PoseTraining(cfg), **kw)
 
 
 def test_resume_continues_the_exact_loss_curve(tiny_synth, tmp_path):
-    full = Trainer(tiny_config(tiny_synth, tmp_path / "full")).fit()
-    first = Trainer(tiny_config(tiny_synth, tmp_path / "part", max_steps=3)).fit()
-    resumed = Trainer(tiny_config(tiny_synth, tmp_path / "part"), resume=tmp_path / "part/checkpoints/last.pt").fit()
+    full = pose_trainer(tiny_config(tiny_synth, tmp_path / "full")).fit()
+    first = pose_trainer(tiny_config(tiny_synth, tmp_path / "part", max_steps=3)).fit()
+    resumed = pose_trainer(
+        tiny_config(tiny_synth, tmp_path / "part"), resume=tmp_path / "part/checkpoints/last.pt"
+    ).fit()
     assert [s.step for s in first + resumed] == [1, 2, 3, 4, 5, 6]
     assert [s.loss for s in first + resumed] == [s.loss for s in full]
     assert [s.lr for s in first + resumed] == [s.lr for s in full]
@@ -58,25 +66,26 @@ def test_resume_continues_the_exact_loss_curve(tiny_synth, tmp_path):
 
 
 def test_resume_refuses_another_model(tiny_synth, tmp_path):
-    Trainer(tiny_config(tiny_synth, tmp_path / "a", max_steps=3)).fit()
+    pose_trainer(tiny_config(tiny_synth, tmp_path / "a", max_steps=3)).fit()
     other = tiny_config(tiny_synth, tmp_path / "a", model=ModelConfig.preset("compact", **{**TINY, "depth": 3}))
     with pytest.raises(ValueError, match="model config differs"):
-        Trainer(other, resume=tmp_path / "a/checkpoints/last.pt")
+        pose_trainer(other, resume=tmp_path / "a/checkpoints/last.pt")
     # same config, but weights of another shape (an edited or foreign file): one error naming the file
+    from monodiff9d.model.weights import TRAIN_FORMAT
     from monodiff9d.training.checkpoint import load_training_checkpoint
 
-    ck = load_training_checkpoint(tmp_path / "a/checkpoints/last.pt")
+    ck = load_training_checkpoint(tmp_path / "a/checkpoints/last.pt", TRAIN_FORMAT)
     first = next(iter(ck["model"]))
     ck["model"][first] = torch.zeros(1)
     bad = tmp_path / "bad.pt"
     torch.save(ck, bad)
     with pytest.raises(ValueError, match=r"bad\.pt: its weights or optimiser state do not fit"):
-        Trainer(tiny_config(tiny_synth, tmp_path / "a"), resume=bad)
+        pose_trainer(tiny_config(tiny_synth, tmp_path / "a"), resume=bad)
 
 
 def test_checkpoint_loads_as_weights_and_validation_logs(tiny_synth, tmp_path):
     cfg = tiny_config(tiny_synth, tmp_path / "v", max_steps=2, val_every=2, ckpt_every=2, tensorboard=True)
-    Trainer(cfg).fit()
+    pose_trainer(cfg).fit()
     net = load_checkpoint(tmp_path / "v/checkpoints/step_00000002.pt")
     assert net.config == cfg.model
     rows = list(csv.DictReader((tmp_path / "v/val_log.csv").open()))
@@ -96,7 +105,7 @@ def test_regression_twin_trains(tiny_synth, tmp_path):
     cfg = tiny_config(
         tiny_synth, tmp_path / "r", max_steps=2, model=ModelConfig.preset("compact", **TINY, diffusion=False)
     )
-    logs = Trainer(cfg).fit()
+    logs = pose_trainer(cfg).fit()
     assert len(logs) == 2 and all(torch.isfinite(torch.tensor(s.loss)) for s in logs)
 
 
@@ -114,14 +123,14 @@ def test_ddp_two_cpu_processes(tiny_synth, tmp_path):
     script.write_text(
         textwrap.dedent(f"""
         import json, torch, torch.distributed as dist
-        from monodiff9d.training.config import TrainConfig
-        from monodiff9d.training import pose as T
+        from monodiff9d.training import loop
+        from monodiff9d.training.pose import PoseTrainConfig, PoseTraining
         d = json.load(open({str(tmp_path / "cfg.json")!r}))
         d["model"] = {{"preset": "compact", **d["model"]}}
         d["diffusion"] = {{"preset": "paper", **d["diffusion"]}}
-        tr = T.Trainer(TrainConfig.from_dict(d))
-        keys = [tuple(k) for k in tr._train_loader().batch_sampler.batch(0)]
-        T.cleanup = lambda info: None  # keep the group alive for the checks below
+        tr = loop.Trainer(PoseTraining(PoseTrainConfig.from_dict(d)))
+        keys = [tuple(k) for k in tr.task.batches(0, torch.Generator()).batch_sampler.batch(0)]
+        loop.cleanup = lambda info: None  # keep the group alive for the checks below
         logs = tr.fit()
         vec = torch.cat([p.detach().flatten() for p in tr.net.parameters()])
         out = [None, None]
@@ -185,14 +194,16 @@ def test_rgb_backbone_starts_from_resnet18_weights(tiny_synth, tmp_path):
     ref = torchvision.models.resnet18(weights=None)
     torch.save(ref.state_dict(), tmp_path / "resnet18.pth")  # the layout of torchvision's ImageNet file
     model = ModelConfig.preset("compact", rgb_backbone="resnet18")
-    tr = Trainer(tiny_config(tiny_synth, tmp_path / "o", model=model, rgb_backbone_init=str(tmp_path / "resnet18.pth")))
+    tr = pose_trainer(
+        tiny_config(tiny_synth, tmp_path / "o", model=model, rgb_backbone_init=str(tmp_path / "resnet18.pth"))
+    )
     got = tr.net.encoder.rgb_backbone.state_dict()
     assert all(torch.equal(got[k], v) for k, v in ref.state_dict().items() if not k.startswith("fc."))
     torch.save({"conv1.weight": torch.zeros(1)}, tmp_path / "bad.pth")
     with pytest.raises(ValueError, match=r"bad\.pth: not torchvision ResNet18 weights"):
-        Trainer(tiny_config(tiny_synth, tmp_path / "p", model=model, rgb_backbone_init=str(tmp_path / "bad.pth")))
+        pose_trainer(tiny_config(tiny_synth, tmp_path / "p", model=model, rgb_backbone_init=str(tmp_path / "bad.pth")))
     with pytest.raises(ValueError, match="'tiny_cnn' has no pretrained weights"):
-        Trainer(tiny_config(tiny_synth, tmp_path / "q", rgb_backbone_init=str(tmp_path / "resnet18.pth")))
+        pose_trainer(tiny_config(tiny_synth, tmp_path / "q", rgb_backbone_init=str(tmp_path / "resnet18.pth")))
 
 
 def test_rgb_backbone_init_imagenet_loads_the_packaged_lite0(tiny_synth, tmp_path):
@@ -200,7 +211,7 @@ def test_rgb_backbone_init_imagenet_loads_the_packaged_lite0(tiny_synth, tmp_pat
     from monodiff9d.model.backbones import packaged_lite0_weights
 
     model = ModelConfig.preset("compact", **TINY, rgb_backbone="efficientnet_lite0")
-    tr = Trainer(tiny_config(tiny_synth, tmp_path / "o", model=model, rgb_backbone_init="imagenet"))
+    tr = pose_trainer(tiny_config(tiny_synth, tmp_path / "o", model=model, rgb_backbone_init="imagenet"))
     stem = safe_torch_load(packaged_lite0_weights())["_conv_stem.weight"]
     assert torch.equal(tr.net.encoder.rgb_backbone.net.conv_stem.weight, stem)
     with pytest.raises(ValueError, match=r"'imagenet' .* efficientnet_lite0 only, not 'tiny_cnn'"):

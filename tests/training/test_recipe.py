@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from test_pose import TINY, tiny_config
+from test_pose import TINY, pose_trainer, tiny_config
 
 from monodiff9d.cli.main import main
 from monodiff9d.data.codecs import read_depth
@@ -24,8 +24,7 @@ from monodiff9d.data.sources import DepthFile
 from monodiff9d.data.subsets import spread_subset
 from monodiff9d.io import load_pickle, save_pickle
 from monodiff9d.training.checkpoint import rng_state, set_rng_state
-from monodiff9d.training.config import DataConfig, TrainConfig, load_config
-from monodiff9d.training.pose import build_training_datasets, build_validation_loader
+from monodiff9d.training.pose import DataConfig, PoseTrainConfig, build_training_datasets, build_validation_loader
 
 PAPER_YAML = Path(__file__).resolve().parents[2] / "configs" / "paper.yaml"
 
@@ -103,7 +102,7 @@ def test_paper_yaml_trains_and_resumes_exactly_on_the_official_layout(official_r
 
 def test_labels_without_sizes_take_them_from_the_model_points(official_root, monkeypatch):
     monkeypatch.setenv("MONODIFF9D_DATA", str(official_root))
-    cfg = load_config(PAPER_YAML)
+    cfg = PoseTrainConfig.load(PAPER_YAML)
     sources, sizes = build_training_datasets(cfg.data, cfg.seed)
     assert sizes == [24, 24] and [s.frames[0].dataset for s in sources] == ["CAMERA", "Real"]
     sample = sources[1][0]
@@ -120,7 +119,7 @@ def test_labels_without_sizes_take_them_from_the_model_points(official_root, mon
 
 def test_validation_uses_the_mask_rcnn_masks_for_real275_test(official_root, monkeypatch):
     monkeypatch.setenv("MONODIFF9D_DATA", str(official_root))
-    data = load_config(PAPER_YAML).data
+    data = PoseTrainConfig.load(PAPER_YAML).data
     assert data.validation_masks() == "mrcnn"
     loader = build_validation_loader(data)
     assert loader.dataset.masks.name == "mrcnn"
@@ -140,7 +139,9 @@ def test_perception_backends_by_name_in_the_config(official_root, monkeypatch):
     from monodiff9d.perception.selection import depth_for_frames
 
     monkeypatch.setenv("MONODIFF9D_DATA", str(official_root))
-    data = load_config(PAPER_YAML, {"data.val_masks": "nocs-results", "data.val_masks_options": {"min_score": 0.98}})
+    data = PoseTrainConfig.load(
+        PAPER_YAML, {"data.val_masks": "nocs-results", "data.val_masks_options": {"min_score": 0.98}}
+    )
     loader = build_validation_loader(data.data)
     assert isinstance(loader.dataset.masks, MrcnnMasks) and loader.dataset.masks.min_score == 0.98
     (fb,) = list(loader)
@@ -184,8 +185,8 @@ def test_null_roots_fall_back_to_the_environment(tmp_path):
 
 
 def test_default_config_is_the_paper_config():
-    assert TrainConfig() == TrainConfig.from_dict({})
-    assert TrainConfig().diffusion.project_rotation is False  # the paper preset, as from_dict gives
+    assert PoseTrainConfig() == PoseTrainConfig.from_dict({})
+    assert PoseTrainConfig().diffusion.project_rotation is False  # the paper preset, as from_dict gives
 
 
 def test_spread_subset_is_seeded_and_covers_the_list():
@@ -208,16 +209,16 @@ def test_rng_states_are_restored_from_any_tensor_form():
 
 
 def test_resume_reads_the_checkpoint_onto_the_cpu(tiny_synth, tmp_path, monkeypatch):
-    from monodiff9d.training import pose as T
+    from monodiff9d.training import loop
 
-    T.Trainer(tiny_config(tiny_synth, tmp_path / "a", max_steps=1, ckpt_every=1)).fit()
+    pose_trainer(tiny_config(tiny_synth, tmp_path / "a", max_steps=1, ckpt_every=1)).fit()
     seen = []
-    real = T.load_training_checkpoint
+    real = loop.load_training_checkpoint
 
-    def spy(path, map_location="cpu"):
+    def spy(path, format, map_location="cpu", **kw):
         seen.append(str(map_location))
-        return real(path, map_location)
+        return real(path, format, map_location, **kw)
 
-    monkeypatch.setattr(T, "load_training_checkpoint", spy)
-    T.Trainer(tiny_config(tiny_synth, tmp_path / "a", max_steps=2), resume=tmp_path / "a/checkpoints/last.pt")
+    monkeypatch.setattr(loop, "load_training_checkpoint", spy)
+    pose_trainer(tiny_config(tiny_synth, tmp_path / "a", max_steps=2), resume=tmp_path / "a/checkpoints/last.pt")
     assert seen == ["cpu"]

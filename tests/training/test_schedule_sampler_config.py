@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from monodiff9d.data.loaders import MixedBatchSampler
-from monodiff9d.training.config import OptimConfig, TrainConfig, load_config
+from monodiff9d.training.loop import StepBatchSampler
 from monodiff9d.training.lr import cyclic_lr, make_lr_scheduler
-from monodiff9d.training.sampler import StepBatchSampler
+from monodiff9d.training.pose import OptimConfig, PoseTrainConfig
 
 
 def test_cyclic_lr_equals_torch_cyclic_lr():
@@ -46,15 +46,18 @@ def test_step_sampler_reproduces_the_epoch_sampler_and_shards():
     for e in range(3):
         base.set_epoch(e)
         epochs.extend(list(base))
-    single = list(StepBatchSampler(base, 0, 12))
+    single = list(StepBatchSampler(base.global_batch, 0, 12))
     assert single == epochs
     # Resuming at step 5 gives the same batches as the uninterrupted sequence.
-    assert list(StepBatchSampler(base, 5, 12)) == epochs[5:]
+    assert list(StepBatchSampler(base.global_batch, 5, 12)) == epochs[5:]
     # Two ranks: disjoint, interleaved shards of the same global sequence.
-    r0, r1 = list(StepBatchSampler(base, 0, 6, 0, 2)), list(StepBatchSampler(base, 0, 6, 1, 2))
+    r0 = list(StepBatchSampler(base.global_batch, 0, 6, 0, 2))
+    r1 = list(StepBatchSampler(base.global_batch, 0, 6, 1, 2))
     assert list(itertools.chain.from_iterable(zip(r0, r1, strict=True))) == epochs
     with pytest.raises(ValueError, match="rank 2 outside world size 2"):
-        StepBatchSampler(base, 0, 1, 2, 2)
+        StepBatchSampler(base.global_batch, 0, 1, 2, 2)
+    with pytest.raises(ValueError, match="0 <= start_step <= end_step"):
+        StepBatchSampler(base.global_batch, 5, 4)
 
 
 def test_yaml_config_with_presets_and_overrides(tmp_path):
@@ -63,12 +66,12 @@ def test_yaml_config_with_presets_and_overrides(tmp_path):
         "model: {preset: compact, depth: 5}\ndiffusion: {preset: paper, sampling_steps: 4}\n"
         "data: {synthetic_root: x, batch_sizes: [8]}\noptim: {lr_max: 1.0e-3}\nmax_steps: 10\n"
     )
-    cfg = load_config(f, {"optim.lr_min": 1e-5, "seed": 3})
+    cfg = PoseTrainConfig.load(f, {"optim.lr_min": 1e-5, "seed": 3})
     assert cfg.model.depth == 5 and cfg.model.rgb_backbone == "tiny_cnn"
     assert cfg.diffusion.sampling_steps == 4 and cfg.diffusion.timestep_spacing == "leading"
     assert cfg.data.batch_sizes == (8,) and cfg.optim.lr_max == 1e-3 and cfg.optim.lr_min == 1e-5
     assert cfg.seed == 3 and cfg.max_steps == 10
-    assert TrainConfig.from_dict(cfg.to_dict() | {"model": {"preset": "compact", "depth": 5}}).model == cfg.model
+    assert PoseTrainConfig.from_dict(cfg.to_dict() | {"model": {"preset": "compact", "depth": 5}}).model == cfg.model
 
 
 @pytest.mark.parametrize(
@@ -88,10 +91,10 @@ def test_bad_configs_name_the_file(tmp_path, text, message):
     f = tmp_path / "bad.yaml"
     f.write_text(text)
     with pytest.raises(ValueError, match=message) as e:
-        load_config(f)
+        PoseTrainConfig.load(f)
     assert "bad.yaml" in str(e.value)
 
 
 def test_missing_config_file(tmp_path):
     with pytest.raises(FileNotFoundError, match="no such config file"):
-        load_config(tmp_path / "none.yaml")
+        PoseTrainConfig.load(tmp_path / "none.yaml")

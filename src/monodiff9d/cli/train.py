@@ -2,7 +2,8 @@
 
 Multi-GPU / multi-node: ``torchrun --nproc_per_node N -m monodiff9d.cli.main train --config C``.
 
-What every training command (``train``, ``train-depth``, ``train-segmenter``) shares, here:
+What every training command (``train``, ``train-depth``, ``train-segmenter``) shares, here (:func:`run_training`;
+the three commands differ in their config class, their task and their help):
 
 * the output folder (the config's ``out_dir``) follows :mod:`monodiff9d.outputs`' rule: a folder that
   is not empty is refused unless ``--resume`` (continue its run; the folder is accepted and marked) or
@@ -21,6 +22,7 @@ import argparse
 import os
 import shlex
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -164,15 +166,67 @@ def report_interrupt(command: str, e: Any, args: argparse.Namespace) -> int:
     return e.exit_code
 
 
+def _progress(total: int, initial: int, desc: str = "train", unit: str = "step"):
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, desc=desc, unit=unit)
+
+
+def run_training(
+    args: argparse.Namespace,
+    command: str,
+    config_cls: Any,
+    task_cls: Any,
+    describe: Callable[[Any], str],
+) -> int:
+    """What every training command runs: read the config (``--config`` with ``--set``), apply the output-folder
+    rule, build the :class:`~monodiff9d.training.loop.Trainer` of ``task_cls`` (resumed with ``--resume``), train
+    under the signal handler, and report the end, or the interruption's one line; returns the exit code.
+    ``describe(trainer)`` names what is trained in the first line."""
+    from monodiff9d.training.distributed import init_distributed
+    from monodiff9d.training.interrupt import TrainingInterrupted, stop_on_signals
+    from monodiff9d.training.loop import Trainer
+
+    cfg = config_cls.load(args.config, dict(args.overrides))
+    resume = resume_path(args.resume, cfg.out_dir)
+    info = init_distributed(cfg.device)
+    claim_training_output(cfg.out_dir, resume=resume is not None, force=args.force, command=command, info=info)
+    trainer = Trainer(task_cls(cfg), resume=resume, progress=None if args.no_progress else _progress, info=info)
+    if resume is not None:
+        mark_training_output(cfg.out_dir, command, info)
+    main = info.is_main
+    if main:
+        print(
+            f"training {describe(trainer)} on {trainer.device} x{info.world_size} from step {trainer.step} to "
+            f"{cfg.max_steps}; output in {cfg.out_dir}",
+            flush=True,
+        )
+    try:
+        with stop_on_signals() as stop:
+            logs = trainer.fit(stop=stop)
+    except TrainingInterrupted as e:
+        return report_interrupt(command, e, args) if main else e.exit_code
+    if main:
+        weights = Path(cfg.out_dir) / trainer.task.weights_name
+        done = f"step {logs[-1].step}, loss {logs[-1].loss:.4f}" if logs else f"nothing to do at step {trainer.step}"
+        print(f"done: {done}; weights in {weights}, checkpoints in {Path(cfg.out_dir) / 'checkpoints'}")
+    return 0
+
+
+def parameters(net: Any, trainable: bool = False) -> int:
+    """The parameter count of ``net`` (only those that train with ``trainable``)."""
+    return sum(p.numel() for p in net.parameters() if p.requires_grad or not trainable)
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "train",
         help="train a MonoDiff9D model from a YAML config",
         **command_help(
             "Train with the DDPM objective (Adam, cyclic LR). Logs to OUT/train_log.csv, val_log.csv and "
-            "TensorBoard; checkpoints to OUT/checkpoints/. Run under torchrun for DistributedDataParallel. Ctrl-C "
-            "(or SIGTERM) stops at the end of the current step with a checkpoint of it; --resume continues the "
-            "same run.",
+            "TensorBoard; checkpoints to OUT/checkpoints/; the weights to OUT/model.pt. Run under torchrun for "
+            "DistributedDataParallel. Ctrl-C (or SIGTERM) stops at the end of the current step with a checkpoint "
+            "of it; --resume continues the same run.",
             "monodiff9d train --config configs/compact.yaml --set optim.lr_max=1e-3",
             "torchrun --nproc_per_node 4 -m monodiff9d.cli.main train --config configs/paper.yaml --resume",
         ),
@@ -182,33 +236,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
+    from monodiff9d.training.pose import PoseTrainConfig, PoseTraining
 
-    from monodiff9d.training.config import load_config
-    from monodiff9d.training.distributed import init_distributed
-    from monodiff9d.training.interrupt import TrainingInterrupted, stop_on_signals
-    from monodiff9d.training.pose import Trainer
-
-    cfg = load_config(args.config, dict(args.overrides))
-    resume = resume_path(args.resume, cfg.out_dir)
-    info = init_distributed(cfg.device)
-    claim_training_output(cfg.out_dir, resume=resume is not None, force=args.force, command="train", info=info)
-    progress = None if args.no_progress else (lambda total, initial: tqdm(total=total, initial=initial, unit="step"))
-    trainer = Trainer(cfg, resume=resume, progress=progress, info=info)
-    if resume is not None:
-        mark_training_output(cfg.out_dir, "train", info)
-    if trainer.info.is_main:
-        n = sum(p.numel() for p in trainer.net.parameters())
-        print(
-            f"training {n:,} parameters on {trainer.device} x{trainer.info.world_size} from step {trainer.step} "
-            f"to {cfg.max_steps}; output in {cfg.out_dir}",
-            flush=True,
-        )
-    try:
-        with stop_on_signals() as stop:
-            logs = trainer.fit(stop=stop)
-    except TrainingInterrupted as e:
-        return report_interrupt("train", e, args) if trainer.info.is_main else e.exit_code
-    if trainer.info.is_main and logs:
-        print(f"done: step {logs[-1].step}, loss {logs[-1].loss:.4f}; checkpoints in {cfg.out_dir}/checkpoints")
-    return 0
+    return run_training(args, "train", PoseTrainConfig, PoseTraining, lambda tr: f"{parameters(tr.net):,} parameters")

@@ -1,21 +1,15 @@
 """``monodiff9d train-depth --config CONFIG [--resume [CKPT] | --force] [--set KEY=VALUE ...]``: train the
 ``synthetic-trained`` depth network (:mod:`monodiff9d.training.depth`).
 
-The output-folder rule and Ctrl-C / SIGTERM as for ``train`` (:mod:`monodiff9d.cli.train`)."""
+Everything else as for ``train`` (:func:`monodiff9d.cli.train.run_training`: the output-folder rule, Ctrl-C /
+SIGTERM, ``--resume``, torchrun)."""
 
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from monodiff9d.cli._help import command_help
-from monodiff9d.cli.train import (
-    add_training_arguments,
-    claim_training_output,
-    mark_training_output,
-    report_interrupt,
-    resume_path,
-)
+from monodiff9d.cli.train import add_training_arguments, parameters, run_training
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -24,9 +18,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="train the synthetic-trained monocular depth network from a YAML config",
         **command_help(
             "Train the small metric-depth network on synthetic frames (colour + rendered depth; SILog loss, "
-            "Adam, cosine LR). Logs to OUT/train_log.csv (and val_log.csv); checkpoints to OUT/checkpoints/; the "
-            "weights the 'synthetic-trained' depth backend loads to OUT/depth_net.pt. Ctrl-C (or SIGTERM) stops at the "
-            "end of the current step with a checkpoint of it; --resume continues the same run.",
+            "Adam, cosine LR). Logs to OUT/train_log.csv (and val_log.csv) and TensorBoard; checkpoints to "
+            "OUT/checkpoints/; the weights the 'synthetic-trained' depth backend loads to OUT/depth_net.pt. Ctrl-C "
+            "(or SIGTERM) stops at the end of the current step with a checkpoint of it; --resume continues the same "
+            "run.",
             "monodiff9d train-depth --config configs/depth.yaml --set net.encoder=tiny_cnn",
         ),
     )
@@ -34,35 +29,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from monodiff9d.training.depth import WEIGHTS_NAME, DepthTrainer, load_depth_config
-    from monodiff9d.training.interrupt import TrainingInterrupted, stop_on_signals
-
-    cfg = load_depth_config(args.config, dict(args.overrides))
-    resume = resume_path(args.resume, cfg.out_dir)
-    claim_training_output(cfg.out_dir, resume=resume is not None, force=args.force, command="train-depth")
-    bars = not args.no_progress
-    progress = (lambda total, initial: tqdm(total=total, initial=initial, unit="step")) if bars else None
-    trainer = DepthTrainer(cfg, resume=resume, progress=progress)
-    if resume is not None:
-        mark_training_output(cfg.out_dir, "train-depth")
-    n = sum(p.numel() for p in trainer.net.parameters())
-    print(
-        f"training the {cfg.net.encoder} depth network ({n:,} parameters, input {cfg.net.input_width}x"
-        f"{cfg.net.input_height}) on {len(trainer.frames)} frames, {trainer.device}, from step {trainer.step} to "
-        f"{cfg.max_steps}; output in {cfg.out_dir}",
-        flush=True,
+def _describe(trainer) -> str:
+    net, task = trainer.task.config.net, trainer.task
+    return (
+        f"the {net.encoder} depth network ({parameters(trainer.net):,} parameters, input {net.input_width}x"
+        f"{net.input_height}) on {len(task.frames)} frames"
     )
-    if bars:
-        with tqdm(total=len(trainer.frames), unit="frame", desc="reading frames") as bar:
-            trainer.data(bar.update)
-    try:
-        with stop_on_signals() as stop:
-            logs = trainer.fit(stop=stop)
-    except TrainingInterrupted as e:
-        return report_interrupt("train-depth", e, args)
-    last = f", loss {logs[-1].loss:.4f}" if logs else ""
-    print(f"done: step {trainer.step}{last}; weights in {Path(cfg.out_dir) / WEIGHTS_NAME}")
-    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    from monodiff9d.training.depth import DepthTrainConfig, DepthTraining
+
+    return run_training(args, "train-depth", DepthTrainConfig, DepthTraining, _describe)

@@ -1,23 +1,17 @@
 """``monodiff9d train-segmenter --config CONFIG [--resume [CKPT] | --force] [--set KEY=VALUE ...]``.
 
-Trains the ``synthetic-trained`` Mask R-CNN (:mod:`monodiff9d.training.segmenter`) on
-generated scenes; ``OUT/segmenter.pt`` is what ``perception.segmenter("synthetic-trained", checkpoint=...)``
-loads. The output-folder rule and Ctrl-C / SIGTERM as for ``train`` (:mod:`monodiff9d.cli.train`).
+Trains the ``synthetic-trained`` Mask R-CNN (:mod:`monodiff9d.training.segmenter`) on generated scenes;
+``OUT/segmenter.pt`` is what ``perception.segmenter("synthetic-trained", checkpoint=...)`` loads. Everything else as
+for ``train`` (:func:`monodiff9d.cli.train.run_training`: the output-folder rule, Ctrl-C / SIGTERM, ``--resume``,
+torchrun).
 """
 
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from monodiff9d.cli._help import command_help
-from monodiff9d.cli.train import (
-    add_training_arguments,
-    claim_training_output,
-    mark_training_output,
-    report_interrupt,
-    resume_path,
-)
+from monodiff9d.cli.train import add_training_arguments, parameters, run_training
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -26,9 +20,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="train the synthetic-trained instance segmenter (Mask R-CNN) from a YAML config",
         **command_help(
             "Train torchvision's Mask R-CNN on an ImageNet EfficientNet-Lite0 + FPN backbone on the project's "
-            "generated scenes (see configs/segmenter.yaml). Logs to OUT/train_log.csv and val_log.csv; checkpoints "
-            "to OUT/checkpoints/; the segmenter's weights to OUT/segmenter.pt. Ctrl-C (or SIGTERM) stops at the end of "
-            "the current step with a checkpoint of it; --resume continues the same run.",
+            "generated scenes (see configs/segmenter.yaml). Logs to OUT/train_log.csv, val_log.csv and TensorBoard; "
+            "checkpoints to OUT/checkpoints/; the segmenter's weights to OUT/segmenter.pt. Ctrl-C (or SIGTERM) stops "
+            "at the end of the current step with a checkpoint of it; --resume continues the same run.",
             "monodiff9d train-segmenter --config configs/segmenter.yaml --set net.min_size=256",
         ),
     )
@@ -36,31 +30,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from monodiff9d.training.interrupt import TrainingInterrupted, stop_on_signals
-    from monodiff9d.training.segmenter import SegmenterTrainer, load_segmenter_config
-
-    cfg = load_segmenter_config(args.config, dict(args.overrides))
-    resume = resume_path(args.resume, cfg.out_dir)
-    claim_training_output(cfg.out_dir, resume=resume is not None, force=args.force, command="train-segmenter")
-    progress = None if args.no_progress else (lambda total, initial: tqdm(total=total, initial=initial, unit="step"))
-    trainer = SegmenterTrainer(cfg, resume=resume, progress=progress)
-    if resume is not None:
-        mark_training_output(cfg.out_dir, "train-segmenter")
-    n = sum(p.numel() for p in trainer.params)
-    print(
-        f"training the segmenter ({n:,} trainable parameters) on {trainer.device}, {len(trainer.frames)} frames, "
-        f"from step {trainer.step} to {cfg.max_steps}; output in {cfg.out_dir}"
+def _describe(trainer) -> str:
+    return (
+        f"the segmenter ({parameters(trainer.net, trainable=True):,} trainable parameters) on "
+        f"{len(trainer.task.frames)} frames"
     )
-    try:
-        with stop_on_signals() as stop:
-            logs = trainer.fit(stop=stop)
-    except TrainingInterrupted as e:
-        return report_interrupt("train-segmenter", e, args)
-    if logs:
-        print(f"done: step {logs[-1].step}, loss {logs[-1].loss:.4f}; weights in {Path(cfg.out_dir) / 'segmenter.pt'}")
-    else:
-        print(f"nothing to do: the run is at step {trainer.step} of {cfg.max_steps}")
-    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    from monodiff9d.training.segmenter import SegmenterTrainConfig, SegmenterTraining
+
+    return run_training(args, "train-segmenter", SegmenterTrainConfig, SegmenterTraining, _describe)

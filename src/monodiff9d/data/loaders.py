@@ -310,6 +310,20 @@ class MixedBatchSampler(Sampler[list[SampleKey]]):
         reps = max(1, math.ceil(need / n))
         return np.concatenate([rng.permutation(n) for _ in range(reps)])[:need]
 
+    def global_batch(self, g: int) -> list[SampleKey]:
+        """Batch ``g`` of the endless sequence of epochs: batch ``g % batches_per_epoch`` of epoch
+        ``g // batches_per_epoch`` (the same keys :meth:`__iter__` gives in that epoch). The training harness's
+        step sampler calls it with ``g = step * world_size + rank``; the epoch's draws are kept until the next."""
+        epoch, b = divmod(int(g), self.batches_per_epoch)
+        if getattr(self, "_cached_epoch", None) != epoch:
+            self._orders = [self.draws(s, epoch) for s in range(len(self.lengths))]
+            self._cached_epoch = epoch
+        keys = []
+        for s, bs in enumerate(self.batch_sizes):
+            for slot in range(b * bs, (b + 1) * bs):
+                keys.append(SampleKey(s, int(self._orders[s][slot]), epoch, slot))
+        return keys
+
     def __iter__(self) -> Iterator[list[SampleKey]]:
         e = self.epoch
         orders = [self.draws(s, e) for s in range(len(self.lengths))]

@@ -16,8 +16,9 @@ Handlers are installed only from the main thread (elsewhere the managers install
 previous handlers are restored on exit. A process forked while a handler is installed (a DataLoader
 worker) inherits it: there it ignores SIGINT (the main process decides when to stop and shuts its
 workers down) and lets any other signal take its previous action, so the workers never save, log or
-raise anything themselves. :func:`ignore_sigint_in_worker` does the same for workers started any other
-way (a ``worker_init_fn``).
+raise anything themselves. :func:`ignore_stop_signals_in_worker` (the training harness's ``worker_init_fn``, for
+workers started any way) ignores SIGTERM too: a signal to the whole process group, as SLURM sends it, must not kill
+the workers before the main process has written its checkpoint.
 
 Library code never prints: the CLI catches the exception, prints one line and exits with
 :attr:`Interrupted.exit_code` (128 + the signal: 130 for SIGINT, 143 for SIGTERM).
@@ -176,7 +177,13 @@ def raise_on_signals(signals: Sequence[int] = STOP_SIGNALS) -> Iterator[None]:
         yield
 
 
-def ignore_sigint_in_worker(worker_id: int | None = None) -> None:
-    """A DataLoader ``worker_init_fn``: the worker ignores SIGINT (a Ctrl-C reaches the terminal's whole
-    process group; the main process stops at a step boundary and shuts its workers down itself)."""
+def ignore_stop_signals_in_worker(worker_id: int | None = None) -> None:
+    """A training DataLoader's ``worker_init_fn``: the worker ignores SIGINT and SIGTERM.
+
+    A terminal's Ctrl-C, ``kill -- -PGID`` and SLURM's ``scancel`` or time limit signal the whole process group. A
+    worker that died of the SIGTERM would make the main process's next batch a ``DataLoader worker ... is killed by
+    signal`` error, in the middle of a step and before its checkpoint; ignoring it, the worker lives on while the
+    main process finishes the step, writes the checkpoint and shuts the workers down (they also exit by themselves
+    once the main process is gone: torch's worker loop watches its parent)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)

@@ -1,43 +1,41 @@
-"""The training loop (DDPM epsilon objective, paper Sec. III-D) for one process or torchrun/DDP.
+"""Training the pose network (the DDPM epsilon objective, paper Sec. III-D) through the harness.
 
-One step: draw a mixed batch (synthetic + real), encode the conditions, noise the pose labels with
-the DDPM forward process ``x_t = sqrt(a_t) x_0 + sqrt(1 - a_t) eps`` (``t`` uniform in [0, T)),
-predict ``eps`` and minimise the configured noise loss; Adam with the cyclic learning rate. The
-"w/o diffusion" twin regresses ``x_0`` directly with the same loss form.
+:class:`PoseTraining` is what the pose network brings to :class:`~monodiff9d.training.loop.Trainer` (the loop, logs,
+checkpoints, exact resume, signals and DDP are the harness's). One step: a mixed batch (synthetic + real objects)
+whose draws are a pure function of (seed, step, rank); the conditions encoded; the pose labels noised with the DDPM
+forward process ``x_t = sqrt(a_t) x_0 + sqrt(1 - a_t) eps`` (``t`` uniform in [0, T)), with noise and timesteps from
+the run's own ``torch.Generator`` (checkpointed per rank); ``eps`` predicted and the configured noise loss
+minimised; Adam with the cyclic learning rate. The "w/o diffusion" twin regresses ``x_0`` directly with the same
+loss form. Validation samples poses for held-out frames through the inference pipeline
+(:mod:`~monodiff9d.training.validate`) and scores them with the NOCS evaluator. The finished run writes
+``out_dir/model.pt``, what :meth:`monodiff9d.pipeline.MonoDiff9DPipeline.from_pretrained` and ``predict`` load.
 
-Reproducibility: the data draws are a pure function of (seed, step, rank) (see
-:mod:`monodiff9d.training.sampler`); the diffusion noise and timesteps come from a dedicated
-``torch.Generator`` whose state is checkpointed with everything else, so ``--resume`` continues the
-exact loss curve of an uninterrupted run.
+The config, :class:`PoseTrainConfig`, names the network and diffusion presets with field overrides, the data, the
+optimiser and the schedule::
 
-Interruption (SIGINT / SIGTERM, see :mod:`monodiff9d.training.interrupt`): :meth:`Trainer.fit` takes a
-:class:`~monodiff9d.training.interrupt.StopRequest` (the CLI's :func:`~monodiff9d.training.interrupt.stop_on_signals`)
-and polls it at the end of every step; when set, it writes the checkpoint of that step (if the step
-is not a checkpoint step already) and raises :class:`~monodiff9d.training.interrupt.TrainingInterrupted`;
-``--resume`` from it continues the exact run. Under DDP the ranks agree on the step: each end-of-step
-poll is an all-reduce (MAX) of the ranks' requests, which replaces the barrier that ended each step,
-so a signal that reaches one rank only, or the ranks at different moments (torchrun forwards a
-signal to every worker), stops every rank after the same step with no extra collective; the
-checkpoint is gathered and written as usual (collective, rank 0 writes) and a barrier follows, so no
-rank exits (and makes torchrun stop the others) before rank 0 has written it. A second signal stops
-a process at once (no checkpoint; the last complete one stays): under DDP the other ranks then fail
-in their next collective or are stopped by torchrun.
+    model: {preset: compact}
+    diffusion: {preset: paper}
+    data: {synthetic_root: data/synth, real_root: null, batch_sizes: [24, 24]}
+    optim: {lr_min: 1.0e-6, lr_max: 1.0e-4, step_size: 20000}
+    max_steps: 300000
+
+``configs/paper.yaml`` is the paper's recipe; ``configs/compact.yaml`` trains the compact model on a CPU.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import math
-import time
-from collections.abc import Callable
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from torch import nn
 
-from monodiff9d.data.augment import AugmentConfig
+from monodiff9d.config_check import check_types, show
+from monodiff9d.data.augment import AUGMENT_MODES, AugmentConfig
 from monodiff9d.data.batch import ObjectBatch
 from monodiff9d.data.frames import DATA_ENV
 from monodiff9d.data.loaders import (
@@ -47,65 +45,227 @@ from monodiff9d.data.loaders import (
     TrainingDataset,
     collate_objects,
     make_test_loader,
-    worker_init_fn,
 )
 from monodiff9d.data.nocs import nocs_frames, split_model_extents
 from monodiff9d.data.subsets import spread_subset
+from monodiff9d.diffusion.config import DiffusionConfig
+from monodiff9d.diffusion.config import preset as diffusion_preset
 from monodiff9d.diffusion.loss import noise_loss, training_targets
 from monodiff9d.diffusion.schedule import make_train_scheduler
-from monodiff9d.evaluation.metrics import EvaluationResult
 from monodiff9d.model.backbones import load_pretrained_backbone
+from monodiff9d.model.config import ModelConfig
 from monodiff9d.model.network import MonoDiff9DNet
 from monodiff9d.model.pose import pack_pose
-from monodiff9d.model.weights import save_checkpoint
-from monodiff9d.perception.selection import depth_for_frames, masks_for_frames
-from monodiff9d.provenance import git_commit
-from monodiff9d.training.checkpoint import (
-    load_training_checkpoint,
-    rng_state,
-    save_training_checkpoint,
-    set_rng_state,
+from monodiff9d.model.weights import TRAIN_FORMAT, save_checkpoint
+from monodiff9d.perception.selection import (
+    check_depth_name,
+    check_mask_name,
+    depth_for_frames,
+    masks_for_frames,
+    resolve_masks,
 )
-from monodiff9d.training.config import DataConfig, TrainConfig
-from monodiff9d.training.distributed import DistInfo, all_reduce_mean, barrier, cleanup, init_distributed
-from monodiff9d.training.interrupt import StopRequest, TrainingInterrupted, ignore_sigint_in_worker
+from monodiff9d.training.config import RunConfig, section
+from monodiff9d.training.loop import StepBatchSampler, TrainingTask, step_loader
 from monodiff9d.training.lr import make_lr_scheduler
-from monodiff9d.training.sampler import StepBatchSampler
 from monodiff9d.training.validate import validate
 
+__all__ = [
+    "DataConfig",
+    "OptimConfig",
+    "PoseTrainConfig",
+    "PoseTraining",
+    "TrainingForward",
+    "build_training_datasets",
+    "build_validation_loader",
+]
 
-def _worker_init(worker_id: int) -> None:
-    """The loaders' worker seeding, and SIGINT left to the main process (it stops at a step boundary)."""
-    worker_init_fn(worker_id)
-    ignore_sigint_in_worker(worker_id)
+# --------------------------------------------------------------------------------------------------------------
+# The config
+# --------------------------------------------------------------------------------------------------------------
 
 
-class TrainingForward(nn.Module):
-    """One forward pass of the training objective, so DDP sees a single ``forward`` call.
+@dataclass(frozen=True)
+class OptimConfig:
+    """Adam with a triangular cyclic learning rate (paper: 1e-6..1e-4, step size 20K iterations).
 
-    ``forward(rgb, points, x_t, t) -> eps`` (diffusion) or ``forward(rgb, points) -> x_0``
-    (the regression twin); shapes as in :class:`~monodiff9d.model.network.MonoDiff9DNet`.
+    The official code uses step size 10K and restarts the cycle every 200K iterations with both
+    bounds scaled by 0.8 per 100 epochs (``restart_every``/``restart_decay`` reproduce that).
+    ``grad_clip_norm`` (None: off, as in the official code) clips the global gradient norm.
     """
 
-    def __init__(self, net: MonoDiff9DNet) -> None:
-        super().__init__()
-        self.net = net
+    lr_min: float = 1e-6
+    lr_max: float = 1e-4
+    step_size: int = 20_000
+    betas: tuple[float, float] = (0.9, 0.999)
+    weight_decay: float = 0.0
+    grad_clip_norm: float | None = None
+    restart_every: int | None = None
+    restart_decay: float = 0.8
+    #: Adam's fused kernel (one pass over all parameters); False: torch's per-tensor loop.
+    fused: bool = True
 
-    def forward(
-        self, rgb: torch.Tensor, points: torch.Tensor, x_t: torch.Tensor | None = None, t: torch.Tensor | None = None
-    ) -> torch.Tensor:
-        cond = self.net.encode(rgb, points)
-        if x_t is None:
-            return self.net.regress(cond)
-        return self.net(x_t, t, cond)
+    def __post_init__(self) -> None:
+        check_types(self, "optim.")
+        if not 0 < self.lr_min <= self.lr_max:
+            raise ValueError(f"optim: expected 0 < lr_min <= lr_max, got {self.lr_min}, {self.lr_max}")
+        if self.step_size < 1:
+            raise ValueError(f"optim.step_size: expected a positive integer, got {self.step_size}")
+        if self.grad_clip_norm is not None and self.grad_clip_norm <= 0:
+            raise ValueError(f"optim.grad_clip_norm: expected a positive number or null, got {self.grad_clip_norm}")
 
 
-@dataclasses.dataclass
-class StepLog:
-    step: int
-    loss: float
-    lr: float
-    samples_per_s: float
+@dataclass(frozen=True)
+class DataConfig:
+    """Where the training and validation frames come from.
+
+    Sources: synthetic (``synthetic_dataset``: ``'CAMERA'`` for CAMERA25 or ``'synthetic'`` for the
+    project's generated scenes), real (``real_dataset``: ``'Real'``, REAL275) and validation
+    (``val_dataset``). A source whose dataset is null is off. A root may be relative (to the working
+    directory); a null root falls back to ``$MONODIFF9D_DATA`` (the NOCS root, which holds ``CAMERA/``
+    and ``Real/`` side by side), and a source left without a root is off (see :meth:`resolved`).
+    ``batch_sizes`` gives the objects per batch drawn from each source present, in the order
+    (synthetic, real); the official recipe is 24 + 24.
+
+    ``depth``: ``'sensor'``, the name of the precomputed depth files next to each image
+    (``'dinov2_depth.npy'`` for ``<frame>_dinov2_depth.npy``; a leading underscore is accepted), or
+    any depth backend of :mod:`monodiff9d.perception.registry` (``precomputed``, ``dinov2-dpt``,
+    ``simulated-lvm``, ...) with its options in ``depth_options`` (e.g. ``{model: PATH, size: large}``).
+    An estimator runs in every DataLoader worker process (each loads its own copy of the model).
+
+    Validation scores ``val_frames`` frames of the split (None: all), a seeded, spread-out subset
+    (one frame drawn from each of ``val_frames`` equal stretches of the list, so every part of the
+    split is represented). ``val_masks``: ``'gt'`` (ground-truth masks), ``'mrcnn'`` (the NOCS Mask
+    R-CNN results, ``<root>/mrcnn_results/...``), ``'segmentation'`` (results pickles in
+    ``val_masks_dir``), ``'auto'``: Mask R-CNN for REAL275 test and CAMERA25 val (the published
+    protocol), ground truth otherwise (the generated scenes have no detections); or any mask backend
+    of :mod:`monodiff9d.perception.registry` (``maskrcnn``, ``mask-files``, ...) with its options in
+    ``val_masks_options``. Training always uses the ground-truth masks (the targets need them).
+    """
+
+    synthetic_root: str | None = None
+    synthetic_dataset: str | None = "synthetic"  # 'synthetic' (our generator), 'CAMERA' (CAMERA25), None: off
+    synthetic_split: str = "train"
+    real_root: str | None = None
+    real_dataset: str | None = "Real"  # None: no real source
+    real_split: str = "train"
+    batch_sizes: tuple[int, ...] = (24, 24)
+    depth: str = "sensor"  # 'sensor', a precomputed file suffix ('dinov2_depth.npy') or a depth backend name
+    depth_options: dict[str, Any] = field(default_factory=dict)
+    augment: str = "official"  # 'official', 'consistent' (see monodiff9d.data.augment) or 'none'
+    num_workers: int = 2
+    val_root: str | None = None
+    val_dataset: str | None = "synthetic"  # None: no validation
+    val_split: str = "val"
+    val_frames: int | None = 50  # None: every validation frame
+    val_masks: str = "auto"
+    val_masks_dir: str | None = None
+    val_masks_options: dict[str, Any] = field(default_factory=dict)
+    val_seed: int = 0
+    batches_per_epoch: int | None = None
+    #: Decoded training frames kept in memory per process (each DataLoader worker has its own), in
+    #: MiB; 0: decode every draw. Samples are identical either way (see data.loaders.FrameCache).
+    frame_cache_mb: int = 1024
+
+    def __post_init__(self) -> None:
+        check_types(self, "data.", {"batch_sizes": "a list of non-negative integers with a positive sum"})
+        if self.augment not in (*AUGMENT_MODES, "none"):
+            raise ValueError(f"data.augment: expected one of {(*AUGMENT_MODES, 'none')}, got {self.augment!r}")
+        if not self.batch_sizes or any(b < 0 for b in self.batch_sizes) or sum(self.batch_sizes) < 1:
+            raise ValueError(
+                "data.batch_sizes: expected a list of non-negative integers with a positive sum, "
+                f"got {show(self.batch_sizes)}"
+            )
+        if self.num_workers < 0:
+            raise ValueError(f"data.num_workers: expected >= 0, got {self.num_workers}")
+        if not isinstance(self.frame_cache_mb, int) or isinstance(self.frame_cache_mb, bool) or self.frame_cache_mb < 0:
+            raise ValueError(f"data.frame_cache_mb: expected a whole number of MiB >= 0, got {self.frame_cache_mb!r}")
+        for name in ("depth_options", "val_masks_options"):
+            value = getattr(self, name)
+            if not isinstance(value, Mapping) or not all(isinstance(k, str) for k in value):
+                raise ValueError(f"data.{name}: expected a mapping of option names to values, got {value!r}")
+            object.__setattr__(self, name, dict(value))
+        check_depth_name(str(self.depth), self.depth_options, "data.depth")
+        check_mask_name(
+            self.val_masks, self.val_masks_options, self.val_masks_dir, "data.val_masks", dir_key="data.val_masks_dir"
+        )
+        if self.val_frames is not None and self.val_frames < 1:
+            raise ValueError(f"data.val_frames: expected a positive integer or null, got {self.val_frames}")
+
+    def resolved(self, environ: Mapping[str, str] | None = None) -> DataConfig:
+        """A copy with every enabled source's null root taken from ``$MONODIFF9D_DATA`` (when set).
+
+        A source whose dataset is null keeps a null root (it stays off); so does a source with a
+        null root when the variable is unset.
+        """
+        env = (os.environ if environ is None else environ).get(DATA_ENV) or None
+        changes = {}
+        for src in ("synthetic", "real", "val"):
+            if getattr(self, f"{src}_dataset") is None:
+                changes[f"{src}_root"] = None
+            elif getattr(self, f"{src}_root") is None and env is not None:
+                changes[f"{src}_root"] = env
+        return dataclasses.replace(self, **changes)
+
+    def validation_masks(self) -> str:
+        """The mask source validation uses: ``val_masks``, with ``'auto'`` decided per dataset."""
+        return resolve_masks(self.val_masks, self.val_dataset, self.val_split)
+
+
+@dataclass(frozen=True)
+class PoseTrainConfig(RunConfig):
+    """A pose-network run; saved into every checkpoint (as plain dicts).
+
+    The defaults are the paper's (``model`` and ``diffusion`` the ``paper`` presets), the same as
+    ``PoseTrainConfig.from_dict({})``. The fields every run has are :class:`~monodiff9d.training.config.RunConfig`'s.
+
+    Attributes:
+        model: the network (:class:`~monodiff9d.model.config.ModelConfig`; in a file, ``preset`` plus overrides).
+        diffusion: the noise schedule, loss and sampler (:class:`~monodiff9d.diffusion.config.DiffusionConfig`).
+        data: the frames, depth, masks and batches (:class:`DataConfig`).
+        optim: Adam and the cyclic learning rate (:class:`OptimConfig`).
+        rgb_backbone_init: the ImageNet start of the RGB backbone
+            (:func:`monodiff9d.model.backbones.load_pretrained_backbone`); None: random initialisation.
+            ``"imagenet"``: the weights that ship with the project's dependencies, which exist for
+            ``efficientnet_lite0`` only. Otherwise a file: torchvision's ResNet18 weights (e.g.
+            ``resnet18-f37072fd.pth`` from torchvision's cache, as the official code starts from) or
+            EfficientNet-Lite0 weights, for the model's backbone.
+    """
+
+    out_dir: str = "runs/monodiff9d"
+    max_steps: int = 300_000
+    log_every: int = 50
+    ckpt_every: int = 5_000
+    val_every: int | None = 10_000
+    amp: bool = True
+    model: ModelConfig = field(default_factory=lambda: ModelConfig.preset("paper"))
+    diffusion: DiffusionConfig = field(default_factory=lambda: diffusion_preset("paper"))
+    data: DataConfig = field(default_factory=DataConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    rgb_backbone_init: str | None = None
+
+    SECTIONS: ClassVar[Mapping[str, Any]] = {
+        "model": lambda d: ModelConfig.preset(d.pop("preset", "paper"), **d),
+        "diffusion": lambda d: diffusion_preset(d.pop("preset", "paper"), **d),
+        "data": lambda d: section(DataConfig, d, "data"),
+        "optim": lambda d: section(OptimConfig, d, "optim"),
+    }
+    WHAT: ClassVar[str] = "YAML training config"
+
+    def check(self) -> None:
+        if self.rgb_backbone_init == "imagenet" and self.model.rgb_backbone != "efficientnet_lite0":
+            raise ValueError(
+                f"rgb_backbone_init: 'imagenet' (the packaged weights) exists for rgb_backbone efficientnet_lite0 "
+                f"only, not {self.model.rgb_backbone!r}; give a weights file instead"
+            )
+
+    def resolved(self, environ: Mapping[str, str] | None = None) -> PoseTrainConfig:
+        """A copy with the data's null roots taken from ``$MONODIFF9D_DATA`` (:meth:`DataConfig.resolved`)."""
+        return self.replace(data=self.data.resolved(environ))
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Data
+# --------------------------------------------------------------------------------------------------------------
 
 
 def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDataset], list[int]]:
@@ -169,298 +329,139 @@ def build_validation_loader(cfg: DataConfig, num_workers: int = 0):
     return make_test_loader(ds, frames_per_batch=4, num_workers=num_workers)
 
 
-class Trainer:
-    """Runs :class:`TrainConfig` (see the module docstring); call :meth:`fit`.
+class TrainingForward(nn.Module):
+    """One forward pass of the training objective, so DDP sees a single ``forward`` call.
 
-    Args:
-        config: the run.
-        resume: a training checkpoint to continue from (None: start fresh).
-        progress: a factory ``(total, initial) -> progress bar`` (the CLI passes tqdm); None: silent.
-        info: the distributed context (default: from the torchrun environment).
+    ``forward(rgb, points, x_t, t) -> eps`` (diffusion) or ``forward(rgb, points) -> x_0``
+    (the regression twin); shapes as in :class:`~monodiff9d.model.network.MonoDiff9DNet`.
     """
 
-    def __init__(
-        self,
-        config: TrainConfig,
-        resume: str | Path | None = None,
-        progress: Callable[[int, int], Any] | None = None,
-        info: DistInfo | None = None,
-    ) -> None:
-        # Null roots are taken from $MONODIFF9D_DATA now, so checkpoints record the folders used.
-        self.cfg = config.replace(data=config.data.resolved())
-        self.info = info or init_distributed(config.device)
-        self.device = self.info.device
-        self.out_dir = Path(config.out_dir)
-        self.progress = progress
-        torch.manual_seed(config.seed + self.info.rank)
+    def __init__(self, net: MonoDiff9DNet) -> None:
+        super().__init__()
+        self.net = net
 
-        self.net = MonoDiff9DNet(config.model).to(self.device)
-        self.forward_module: nn.Module = TrainingForward(self.net)
-        if self.info.enabled:
-            ids = [self.device.index] if self.device.type == "cuda" else None
-            # Every parameter is used by every step (our blocks carry no unused norms), so DDP
-            # needs no unused-parameter search.
-            self.forward_module = nn.parallel.DistributedDataParallel(self.forward_module, device_ids=ids)
-        o = config.optim
-        # The fused kernel updates every parameter in one pass (CPU and CUDA); the default per-tensor
-        # loop costs a quarter of a compact step on a CPU. Same Adam, to float rounding.
-        self.optimizer = torch.optim.Adam(
-            self.net.parameters(), lr=o.lr_max, betas=o.betas, weight_decay=o.weight_decay, fused=o.fused
+    def forward(
+        self, rgb: torch.Tensor, points: torch.Tensor, x_t: torch.Tensor | None = None, t: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        cond = self.net.encode(rgb, points)
+        if x_t is None:
+            return self.net.regress(cond)
+        return self.net(x_t, t, cond)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# The task
+# --------------------------------------------------------------------------------------------------------------
+
+
+class PoseTraining(TrainingTask):
+    """The pose network's part of a run (see the module docstring): ``Trainer(PoseTraining(cfg)).fit()``."""
+
+    checkpoint_format: ClassVar[str] = TRAIN_FORMAT
+    resume_sections: ClassVar[tuple[str, ...]] = ("model",)
+    weights_name: ClassVar[str] = "model.pt"
+
+    config: PoseTrainConfig
+
+    def __init__(self, config: PoseTrainConfig) -> None:
+        super().__init__(config)
+        self.noise_scheduler = make_train_scheduler(self.config.diffusion)
+        self.generator: torch.Generator | None = None
+        self._val_loader: Any = None
+        self._val_built = False
+
+    def setup(self, info) -> None:
+        super().setup(info)
+        # The diffusion noise and timesteps: this rank's own stream, checkpointed with everything else.
+        self.generator = torch.Generator(device=info.device).manual_seed(self.config.seed * 1000 + info.rank)
+
+    def generators(self) -> Mapping[str, torch.Generator]:
+        return {"noise": self.generator} if self.generator is not None else {}
+
+    def build_network(self, pretrained: bool) -> nn.Module:
+        cfg = self.config
+        net = MonoDiff9DNet(cfg.model)
+        if pretrained and cfg.rgb_backbone_init is not None:
+            load_pretrained_backbone(net, cfg.model.rgb_backbone, cfg.rgb_backbone_init)
+        return net
+
+    def training_module(self, net: nn.Module) -> nn.Module:
+        return TrainingForward(net)
+
+    def make_optimizer(self, net: nn.Module) -> torch.optim.Optimizer:
+        o = self.config.optim
+        # The fused kernel updates every parameter in one pass (CPU and CUDA); the default per-tensor loop costs a
+        # quarter of a compact step on a CPU. Same Adam, to float rounding.
+        return torch.optim.Adam(
+            net.parameters(), lr=o.lr_max, betas=o.betas, weight_decay=o.weight_decay, fused=o.fused
         )
-        self.lr_scheduler = make_lr_scheduler(self.optimizer, o)
-        self.noise_scheduler = make_train_scheduler(config.diffusion)
-        self.generator = torch.Generator(device=self.device).manual_seed(config.seed * 1000 + self.info.rank)
-        self.step = 0
-        if resume is not None:
-            self._resume(resume)
-        elif config.rgb_backbone_init is not None:
-            load_pretrained_backbone(self.net, config.model.rgb_backbone, config.rgb_backbone_init)
-        if self.device.type == "cuda":
-            self.use_amp = config.amp
-            self.amp_dtype = torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
-        else:
-            # bfloat16 autocast on the CPU only when asked (cpu_amp): fast where the CPU has AMX or
-            # AVX512-BF16, slower than float32 where it has neither.
-            self.use_amp = config.cpu_amp and self.device.type == "cpu"
-            self.amp_dtype = torch.bfloat16
-        self.grad_scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp and self.amp_dtype == torch.float16)
 
-    # --- state ---------------------------------------------------------------------------------
-    def _resume(self, path: str | Path) -> None:
-        # Always read onto the CPU: the global RNG states must reach torch.set_rng_state as CPU byte
-        # tensors (a map_location of 'cuda' would move them and the restore would fail), and
-        # load_state_dict copies the weights and optimiser state onto the model's device itself.
-        ck = load_training_checkpoint(path, map_location="cpu")
-        saved = ck["config"]
-        if saved.get("model") != self.cfg.model.to_dict():
-            raise ValueError(f"{path}: the checkpoint's model config differs from this run's")
-        try:
-            self.net.load_state_dict(ck["model"])
-            self.optimizer.load_state_dict(ck["optimizer"])
-        except (RuntimeError, ValueError, KeyError) as e:
-            raise ValueError(f"{path}: its weights or optimiser state do not fit this run's network ({e})") from e
-        self.lr_scheduler.load_state_dict(ck["scheduler"])
-        self.step = int(ck["step"])
-        gens = ck.get("generators", {})
-        key = f"noise_rank{self.info.rank}"
-        if key not in gens:
-            raise ValueError(f"{path}: no noise-generator state for rank {self.info.rank} (saved with fewer ranks?)")
-        self.generator.set_state(gens[key].detach().to(device="cpu", dtype=torch.uint8))  # CPU bytes, any device
-        per_rank = ck.get("extra", {}).get("rng_per_rank")
-        set_rng_state(per_rank[self.info.rank] if per_rank else ck["rng"])
+    def make_lr_scheduler(self, optimizer: torch.optim.Optimizer) -> torch.optim.lr_scheduler.LRScheduler:
+        return make_lr_scheduler(optimizer, self.config.optim)
 
-    def save(self, name: str | None = None) -> Path | None:
-        """Write ``checkpoints/step_XXXXXXXX.pt`` and ``checkpoints/last.pt``.
+    @property
+    def grad_clip_norm(self) -> float | None:
+        return self.config.optim.grad_clip_norm
 
-        Collective under DDP: every rank's noise-generator and RNG states are gathered so a resume
-        is exact on every rank; rank 0 writes.
-        """
-        states = [(self.generator.get_state(), rng_state())]
-        if self.info.enabled:
-            states = [None] * self.info.world_size
-            torch.distributed.all_gather_object(states, (self.generator.get_state(), rng_state()))
-        if not self.info.is_main:
-            return None
-        ck_dir = self.out_dir / "checkpoints"
-        kw = dict(
-            model=self.net,
-            optimizer=self.optimizer,
-            scheduler=self.lr_scheduler,
-            step=self.step,
-            config=self.cfg.to_dict(),
-            generators={f"noise_rank{r}": torch.ByteTensor(g.cpu()) for r, (g, _) in enumerate(states)},
-            extra={"rng_per_rank": [r for _, r in states]},
+    def batches(self, start_step: int, generator: torch.Generator) -> torch.utils.data.DataLoader:
+        cfg, info = self.config, self.info
+        sources, sizes = build_training_datasets(cfg.data, cfg.seed)
+        base = MixedBatchSampler([len(s) for s in sources], sizes, cfg.data.batches_per_epoch, cfg.seed)
+        sampler = StepBatchSampler(base.global_batch, start_step, cfg.max_steps, info.rank, info.world_size)
+        return step_loader(
+            MixedDataset(sources),
+            sampler,
+            collate_fn=collate_objects,
+            num_workers=cfg.data.num_workers,
+            generator=generator,
+            pin_memory=self.device.type == "cuda",
+            prefetch_factor=4,
         )
-        path = save_training_checkpoint(ck_dir / (name or f"step_{self.step:08d}.pt"), **kw)
-        save_training_checkpoint(ck_dir / "last.pt", **kw)
-        return path
 
-    def export(self, path: str | Path | None = None) -> Path:
-        """Write the inference weights file (default ``out_dir/model.pt``): the network, the diffusion config it
-        samples with and its provenance (steps, seed, git commit, the training config), without the optimiser
-        state; what :meth:`monodiff9d.pipeline.MonoDiff9DPipeline.from_pretrained` and ``predict`` load."""
-        path = Path(path) if path is not None else self.out_dir / "model.pt"
-        provenance = {
-            "steps": self.step,
-            "seed": self.cfg.seed,
-            "git_commit": git_commit(),
-            "train_config": self.cfg.to_dict(),
-        }
-        save_checkpoint(path, self.net, diffusion=self.cfg.diffusion.to_dict(), provenance=provenance)
-        return path
-
-    # --- one step --------------------------------------------------------------------------------
-    def train_step(self, batch: ObjectBatch) -> float:
-        """One optimisation step on ``batch`` (with labels); returns the (all-reduced) loss."""
-        self.forward_module.train()
+    def loss(self, module: nn.Module, batch: ObjectBatch) -> tuple[torch.Tensor, Mapping[str, float]]:
+        cfg = self.config
         batch = batch.to(self.device)
         centroid = batch.points.mean(dim=1)  # the official code centres the points by their mean
-        scale = self.cfg.diffusion.pose_scale(self.device)  # the diffused units (metres in the paper)
-        with torch.autocast(self.device.type, dtype=self.amp_dtype, enabled=self.use_amp):
-            if self.cfg.model.diffusion:
-                tg = training_targets(
-                    self.noise_scheduler,
-                    batch.size,
-                    batch.translation,
-                    batch.rotation,
-                    centroid,
-                    self.generator,
-                    scale=scale,
-                )
-                pred = self.forward_module(batch.rgb, batch.points, tg.x_t, tg.timesteps)
-                target = tg.target
-            else:
-                # The regression twin regresses x0 in the same units as the diffusion model diffuses it.
-                pred = self.forward_module(batch.rgb, batch.points)
-                target = pack_pose(batch.size, batch.translation - centroid, batch.rotation) / scale
-            loss = noise_loss(pred.float(), target.float(), self.cfg.diffusion.loss)
-        self.optimizer.zero_grad(set_to_none=True)
-        self.grad_scaler.scale(loss).backward()
-        if self.cfg.optim.grad_clip_norm is not None:
-            self.grad_scaler.unscale_(self.optimizer)
-            torch.nn.utils.clip_grad_norm_(self.net.parameters(), self.cfg.optim.grad_clip_norm)
-        self.grad_scaler.step(self.optimizer)
-        self.grad_scaler.update()
-        self.lr_scheduler.step()
-        self.step += 1
-        return float(all_reduce_mean(loss.detach(), self.info))
+        scale = cfg.diffusion.pose_scale(self.device)  # the diffused units (metres in the paper)
+        if cfg.model.diffusion:
+            tg = training_targets(
+                self.noise_scheduler,
+                batch.size,
+                batch.translation,
+                batch.rotation,
+                centroid,
+                self.generator,
+                scale=scale,
+            )
+            pred = module(batch.rgb, batch.points, tg.x_t, tg.timesteps)
+            target = tg.target
+        else:
+            # The regression twin regresses x0 in the same units as the diffusion model diffuses it.
+            pred = module(batch.rgb, batch.points)
+            target = pack_pose(batch.size, batch.translation - centroid, batch.rotation) / scale
+        return noise_loss(pred.float(), target.float(), cfg.diffusion.loss), {}
 
-    # --- loop ------------------------------------------------------------------------------------
-    def _train_loader(self) -> torch.utils.data.DataLoader:
-        sources, sizes = build_training_datasets(self.cfg.data, self.cfg.seed)
-        base = MixedBatchSampler([len(s) for s in sources], sizes, self.cfg.data.batches_per_epoch, self.cfg.seed)
-        sampler = StepBatchSampler(base, self.step, self.cfg.max_steps, self.info.rank, self.info.world_size)
-        nw = self.cfg.data.num_workers
-        extra: dict[str, Any] = {"worker_init_fn": _worker_init, "prefetch_factor": 4} if nw > 0 else {}
-        return torch.utils.data.DataLoader(
-            MixedDataset(sources),
-            batch_sampler=sampler,
-            num_workers=nw,
-            collate_fn=collate_objects,
-            pin_memory=self.device.type == "cuda",
-            **extra,
-        )
+    def validation_loader(self):
+        """The validation frames' loader (built once; None when no validation source is configured)."""
+        if not self._val_built:
+            self._val_loader = build_validation_loader(self.config.data)
+            self._val_built = True
+        return self._val_loader
 
-    def evaluate(self) -> EvaluationResult | None:
-        """Validate on the held-out split (None when there is none); the loader is built once."""
-        if not hasattr(self, "_val_loader"):
-            self._val_loader = build_validation_loader(self.cfg.data)
-        loader = self._val_loader
+    def evaluate(self, net: nn.Module) -> Mapping[str, float] | None:
+        """The NOCS headline metrics (class mean) of poses sampled for the validation frames through the pipeline."""
+        loader = self.validation_loader()
         if loader is None:
             return None
-        gen = torch.Generator(device=self.device).manual_seed(self.cfg.seed)
-        result, _ = validate(self.net, self.cfg.diffusion, loader, gen, self.device)
-        return result
+        gen = torch.Generator(device=self.device).manual_seed(self.config.seed)
+        result, _ = validate(net, self.config.diffusion, loader, gen, self.device)
+        return result.headline()["mean"]
 
-    def _agreed_stop(self, stop: StopRequest | None) -> int | None:
-        """The signal every rank stops on after this step (None: go on). Under DDP an all-reduce of the
-        ranks' requests (SIGTERM wins over SIGINT), which also serves as the end-of-step barrier."""
-        mine = stop.signum if stop is not None and stop.signum is not None else 0
-        if not self.info.enabled:
-            return mine or None
-        t = torch.tensor([mine], dtype=torch.int64, device=self.device)
-        torch.distributed.all_reduce(t, op=torch.distributed.ReduceOp.MAX)
-        return int(t.item()) or None
+    def provenance(self) -> dict[str, Any]:
+        return {"batch_size": sum(self.config.data.batch_sizes)}
 
-    def fit(self, stop: StopRequest | None = None) -> list[StepLog]:
-        """Train until ``max_steps``; logs (rank 0) to ``out_dir/train_log.csv``, ``val_log.csv``
-        and TensorBoard; returns this process's step logs.
-
-        Args:
-            stop: polled at the end of each step; once set (by a signal, see
-                :func:`~monodiff9d.training.interrupt.stop_on_signals`), the step is checkpointed and
-                :class:`~monodiff9d.training.interrupt.TrainingInterrupted` raised (see the module docstring).
-        """
-        cfg = self.cfg
-        main = self.info.is_main
-        if main:
-            self.out_dir.mkdir(parents=True, exist_ok=True)
-        writer = _tensorboard(self.out_dir / "tensorboard") if main and cfg.tensorboard else None
-        csv_log = (
-            _CsvLog(self.out_dir / "train_log.csv", ["step", "loss", "lr", "samples_per_s"], self.step)
-            if main
-            else None
-        )
-        val_log = None
-        bar = self.progress(cfg.max_steps, self.step) if (main and self.progress) else None
-        logs: list[StepLog] = []
-        t_last, n_last = time.perf_counter(), 0
-        try:
-            for batch in self._train_loader():
-                lr = self.lr_scheduler.get_last_lr()[0]
-                loss = self.train_step(batch)
-                if not math.isfinite(loss):
-                    raise FloatingPointError(f"loss is {loss} at step {self.step}; stopping (lower optim.lr_max?)")
-                n_last += len(batch) * self.info.world_size
-                now = time.perf_counter()
-                rate = n_last / max(now - t_last, 1e-9)
-                logs.append(StepLog(self.step, loss, lr, rate))
-                if bar is not None:
-                    bar.update(1)
-                    bar.set_postfix(loss=f"{loss:.4f}", lr=f"{lr:.2e}", samples_s=f"{rate:.1f}")
-                if self.step % cfg.log_every == 0 or self.step == cfg.max_steps:
-                    if csv_log:
-                        csv_log.write([self.step, f"{loss:.6f}", f"{lr:.6e}", f"{rate:.2f}"])
-                    if writer:
-                        writer.add_scalar("train/loss", loss, self.step)
-                        writer.add_scalar("train/lr", lr, self.step)
-                        writer.add_scalar("train/samples_per_s", rate, self.step)
-                    t_last, n_last = time.perf_counter(), 0
-                saved = self.step % cfg.ckpt_every == 0 or self.step == cfg.max_steps
-                if saved:
-                    self.save()
-                if cfg.val_every and (self.step % cfg.val_every == 0 or self.step == cfg.max_steps) and main:
-                    result = self.evaluate()
-                    if result is not None:
-                        head = result.headline()["mean"]
-                        if val_log is None:
-                            val_log = _CsvLog(self.out_dir / "val_log.csv", ["step", *head], self.step)
-                        val_log.write([self.step, *(f"{v:.6f}" for v in head.values())])
-                        if writer:
-                            for k, v in head.items():
-                                writer.add_scalar(f"val/{k}", v, self.step)
-                signum = self._agreed_stop(stop)
-                if signum is not None and self.step < cfg.max_steps:
-                    if not saved:
-                        self.save()
-                    barrier(self.info)  # rank 0 has written the checkpoint before any rank leaves
-                    raise TrainingInterrupted(
-                        self.step, self.out_dir / "checkpoints" / f"step_{self.step:08d}.pt", signum
-                    )
-            if main and self.step >= cfg.max_steps:
-                self.export()
-        finally:
-            if bar is not None:
-                bar.close()
-            if writer:
-                writer.close()
-            cleanup(self.info)
-        return logs
-
-
-class _CsvLog:
-    """Append-only CSV (header written once); flushed per row so a crash loses nothing."""
-
-    def __init__(self, path: Path, header: list[str], keep_until: int | None = None) -> None:
-        if keep_until is not None and path.exists():
-            # On resume, drop rows past the checkpoint (an interrupted run may have logged them).
-            rows = list(csv.reader(path.open(newline="")))
-            kept = rows[:1] + [r for r in rows[1:] if r and int(r[0]) <= keep_until]
-            with path.open("w", newline="") as f:
-                csv.writer(f).writerows(kept)
-        new = not path.exists() or path.stat().st_size == 0
-        self.f = path.open("a", newline="")
-        self.w = csv.writer(self.f)
-        if new:
-            self.w.writerow(header)
-            self.f.flush()
-
-    def write(self, row: list[Any]) -> None:
-        self.w.writerow(row)
-        self.f.flush()
-
-
-def _tensorboard(path: Path):
-    from torch.utils.tensorboard import SummaryWriter
-
-    return SummaryWriter(log_dir=str(path))
+    def export(self, net: nn.Module, path: Path, provenance: Mapping[str, Any]) -> Path:
+        """``model.pt``: the network, the diffusion config it samples with and the provenance, without the optimiser
+        state; what :meth:`monodiff9d.pipeline.MonoDiff9DPipeline.from_pretrained` and ``predict`` load."""
+        save_checkpoint(path, net, diffusion=self.config.diffusion.to_dict(), provenance=provenance)
+        return path

@@ -1,20 +1,25 @@
-"""How wrong a depth source is where it matters: the error of the object points.
+"""How wrong a depth estimate is, against the sensor depth.
 
-:func:`object_depth_error` compares a depth source with the sensor depth under each frame's ground-truth
-instance masks (the pixels MonoDiff9D back-projects), the measure of the paper's Fig. 1 (mean absolute
-depth error of the object points, about 10-20 cm for its DINOv2 depth on REAL275).
+* :func:`object_depth_error` compares a depth source with the sensor depth under each frame's ground-truth
+  instance masks (the pixels MonoDiff9D back-projects), the measure of the paper's Fig. 1 (mean absolute
+  depth error of the object points, about 10-20 cm for its DINOv2 depth on REAL275).
+* :func:`evaluate_depth` scores any :class:`~monodiff9d.perception.DepthEstimator` on frames with a sensor depth
+  (:class:`DepthMetrics`: AbsRel and RMSE over the valid pixels, and the mean absolute error of the object pixels,
+  under the ground-truth masks, in centimetres); the depth network's training validates with it.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Mapping
+import dataclasses
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
-from monodiff9d.data.frames import FrameRef
+from monodiff9d.data.frames import BACKGROUND_ID, FrameRef
 from monodiff9d.data.sources import DepthSource
+from monodiff9d.perception.base import DepthEstimator
 
 
 @dataclass(frozen=True)
@@ -108,4 +113,83 @@ def object_depth_error(
         object_median_abs=float(np.median(obj_means)),
         scale_log_std=float(log_r.std()) if log_r.size > 1 else 0.0,
         scale_median=float(np.exp(np.median(log_r))),
+    )
+
+
+@dataclass(frozen=True)
+class DepthMetrics:
+    """The error of a depth estimate against the sensor depth.
+
+    Attributes:
+        frames: frames scored; pixels: valid pixels (sensor depth > 0 where the estimate is > 0 too);
+            object_pixels: those under a ground-truth instance mask.
+        abs_rel: mean over frames of each frame's mean ``|d - g| / g``.
+        rmse_m: mean over frames of each frame's ``sqrt(mean (d - g)^2)``, metres.
+        object_mae_cm: mean ``|d - g|`` over all object pixels, centimetres (None: no object pixel).
+        scale: median over frames of each frame's ``median(d / g)`` (1: right on average; > 1: too far).
+    """
+
+    frames: int
+    pixels: int
+    object_pixels: int
+    abs_rel: float
+    rmse_m: float
+    object_mae_cm: float | None
+    scale: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def format(self) -> str:
+        obj = f"{self.object_mae_cm:.1f} cm" if self.object_mae_cm is not None else "n/a"
+        return (
+            f"{self.frames} frames: AbsRel {self.abs_rel:.3f}, RMSE {self.rmse_m:.3f} m, object-pixel mean "
+            f"|error| {obj}, scale {self.scale:.3f}"
+        )
+
+
+def evaluate_depth(
+    estimator: DepthEstimator | Callable[[np.ndarray, Any], np.ndarray],
+    frames: Sequence[FrameRef],
+    *,
+    on_progress: Callable[[int], Any] | None = None,
+) -> DepthMetrics:
+    """Score ``estimator`` (image, intrinsics -> metres) on ``frames`` against their sensor depth, at the images'
+    own resolution (see :class:`DepthMetrics`). Object pixels are those of the frame's instance map (ids other
+    than the background's 255).
+
+    Raises:
+        ValueError: no frame had a valid pixel.
+    """
+    rels, rmses, ratios, obj_err = [], [], [], []
+    pixels = 0
+    for ref in frames:
+        rgb = ref.read_color()
+        gt = ref.read_sensor_depth().astype(np.float64)
+        est = np.asarray(estimator(rgb, ref.read_intrinsics()), dtype=np.float64)
+        if est.shape != gt.shape:
+            raise ValueError(f"{ref.key}: the estimate is {est.shape} but the sensor depth is {gt.shape}")
+        valid = (gt > 0) & np.isfinite(gt) & (est > 0) & np.isfinite(est)
+        if valid.any():
+            d, g = est[valid], gt[valid]
+            rels.append(float(np.mean(np.abs(d - g) / g)))
+            rmses.append(float(np.sqrt(np.mean((d - g) ** 2))))
+            ratios.append(float(np.median(d / g)))
+            pixels += int(valid.sum())
+            objects = valid & (ref.read_instance_map() != BACKGROUND_ID)
+            if objects.any():
+                obj_err.append(np.abs(est[objects] - gt[objects]))
+        if on_progress is not None:
+            on_progress(1)
+    if not rels:
+        raise ValueError(f"evaluate_depth: no pixel with both depths in {len(frames)} frames")
+    e = np.concatenate(obj_err) if obj_err else np.zeros(0)
+    return DepthMetrics(
+        frames=len(rels),
+        pixels=pixels,
+        object_pixels=int(e.size),
+        abs_rel=float(np.mean(rels)),
+        rmse_m=float(np.mean(rmses)),
+        object_mae_cm=float(e.mean() * 100) if e.size else None,
+        scale=float(np.median(ratios)),
     )

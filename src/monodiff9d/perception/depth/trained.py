@@ -71,8 +71,13 @@ __all__ = [
 
 #: A weights file: ``{'format', 'version', 'model': state_dict, 'config': DepthNetConfig dict, 'training': {...}}``.
 DEPTH_FORMAT = "monodiff9d-depth-weights-v1"
-#: A training checkpoint of :mod:`~monodiff9d.training.depth` (the same fields plus the optimiser...).
-DEPTH_TRAIN_FORMAT = "monodiff9d-depth-train-v1"
+#: A training checkpoint of :mod:`~monodiff9d.training.depth`: the training harness's layout
+#: (:mod:`monodiff9d.training.checkpoint`), the whole training config under ``config`` (the network's in its
+#: ``net``), the provenance under ``provenance``.
+DEPTH_TRAIN_FORMAT = "monodiff9d-depth-train-v2"
+#: The training checkpoints of earlier versions: ``config`` was the network's config, the provenance ``training``.
+#: Their weights still load; a run cannot resume from them.
+DEPTH_TRAIN_FORMAT_V1 = "monodiff9d-depth-train-v1"
 ENCODERS: tuple[str, ...] = ("efficientnet_lite0", "tiny_cnn")
 #: Channels of the five EfficientNet-Lite0 levels (strides 2, 4, 8, 16, 32).
 LITE0_LEVEL_WIDTHS = (16, 24, 40, 112, 320)
@@ -337,7 +342,7 @@ def read_depth_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
         )
     obj = safe_torch_load(path)
     fmt = obj.get("format") if isinstance(obj, Mapping) else None
-    if fmt not in (DEPTH_FORMAT, DEPTH_TRAIN_FORMAT):
+    if fmt not in (DEPTH_FORMAT, DEPTH_TRAIN_FORMAT, DEPTH_TRAIN_FORMAT_V1):
         if fmt in (POSE_FORMAT, POSE_TRAIN_FORMAT):
             what = "a MonoDiff9D pose-network checkpoint"
         elif isinstance(obj, Mapping) and fmt is None:
@@ -351,11 +356,16 @@ def read_depth_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
     for key in ("model", "config"):
         if not isinstance(obj.get(key), Mapping):
             raise ValueError(f"{path}: field {key!r} is missing or not a dict")
+    net, training = obj["config"], obj.get("training")
+    if fmt == DEPTH_TRAIN_FORMAT:  # the whole training config; the network's is its 'net' section
+        net, training = net.get("net"), obj.get("provenance")
+        if not isinstance(net, Mapping):
+            raise ValueError(f"{path}: the training config has no 'net' section")
     try:
-        config = DepthNetConfig.from_dict(obj["config"], source=f"{path}: config")
+        config = DepthNetConfig.from_dict(net, source=f"{path}: config")
     except (TypeError, ValueError) as e:
         raise ValueError(f"{path}: bad network config ({e})") from e
-    return {**obj, "config": config}
+    return {**obj, "config": config, "training": dict(training or {})}
 
 
 def load_depth_net(path: str | os.PathLike[str], device: str | torch.device = "cpu") -> tuple[DepthNet, dict]:
