@@ -12,8 +12,8 @@ metric and ZoeDepth, each a :class:`~monodiff9d.perception.DepthEstimator`.
 Weights come from the user, never from the network: ``model`` is either a local folder holding the files
 ``save_pretrained`` writes (``config.json`` + ``model.safetensors``, and ``preprocessor_config.json`` as the hub
 repositories have), or a hub id looked up in the offline Hugging Face cache (``HF_HUB_CACHE``, else
-``HF_HOME/hub``, else ``~/.cache/huggingface/hub``, read when the estimator is built). Nothing is ever downloaded,
-whatever ``HF_HUB_OFFLINE`` says.
+``HF_HOME/hub``, else ``~/.cache/huggingface/hub``, read when the estimator is built; see
+:mod:`~monodiff9d.perception.depth.hub`). Nothing is ever downloaded, whatever ``HF_HUB_OFFLINE`` says.
 
 Every estimator maps an ``(H, W, 3) uint8`` RGB image to an ``(H, W) float32`` depth map in metres along the
 optical axis. The camera is accepted for the protocol but not used: these networks take no intrinsics, so their
@@ -47,6 +47,7 @@ import torch.nn.functional as F
 
 from monodiff9d.geometry.camera import Intrinsics
 from monodiff9d.perception.base import check_depth_output
+from monodiff9d.perception.depth.hub import hub_cache_dir, resolve_model_folder
 
 __all__ = ["DepthAnythingMetricEstimator", "Dinov2DptEstimator", "ZoeDepthEstimator", "hub_cache_dir"]
 
@@ -57,87 +58,12 @@ _DTYPES: Mapping[str, torch.dtype] = MappingProxyType(
     {"float32": torch.float32, "bfloat16": torch.bfloat16, "float16": torch.float16}
 )
 _WEIGHT_FILES = ("model.safetensors", "model.safetensors.index.json", "pytorch_model.bin")
-_COMMIT = re.compile(r"[0-9a-f]{40}")
 # Which backend each config.json model_type belongs to, for the hint in a wrong-architecture error.
 _BACKEND_OF_MODEL_TYPE = {"dpt": "dinov2-dpt", "depth_anything": "depth-anything-metric", "zoedepth": "zoedepth"}
 
 
 # --------------------------------------------------------------------------------------------------------------
 # Where the files are
-
-
-def hub_cache_dir(cache_dir: str | os.PathLike[str] | None = None) -> Path:
-    """The Hugging Face hub cache folder: ``cache_dir`` if given, else ``HF_HUB_CACHE`` (or the legacy
-    ``HUGGINGFACE_HUB_CACHE``), else ``HF_HOME/hub``, else ``XDG_CACHE_HOME/huggingface/hub``, else
-    ``~/.cache/huggingface/hub``. The environment is read at each call (``huggingface_hub`` reads it once, at
-    import, so a variable set afterwards would be missed)."""
-    if cache_dir is not None:
-        return Path(cache_dir).expanduser()
-    env = os.environ
-    for var in ("HF_HUB_CACHE", "HUGGINGFACE_HUB_CACHE"):
-        if env.get(var):
-            return Path(os.path.expandvars(env[var])).expanduser()
-    if env.get("HF_HOME"):
-        return Path(os.path.expandvars(env["HF_HOME"])).expanduser() / "hub"
-    xdg = env.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(xdg) / "huggingface" / "hub"
-
-
-def _looks_like_hub_id(model: str) -> bool:
-    return bool(re.fullmatch(r"[A-Za-z0-9][\w.-]*/[\w.-]+", model)) and not model.startswith(".")
-
-
-def _resolve_model(
-    model: str | os.PathLike[str], cache_dir: str | os.PathLike[str] | None, revision: str, what: str
-) -> tuple[Path, dict[str, Any]]:
-    """The folder holding the model files, and how it was found (for the metadata).
-
-    A path to an existing folder is used as is; a hub id (``org/name``) that is not a folder is looked up in the
-    offline cache: ``<cache>/models--org--name/refs/<revision>`` names the commit whose files lie in
-    ``snapshots/<commit>/``.
-    """
-    text = os.fspath(model)
-    path = Path(text).expanduser()
-    if path.is_dir():
-        return path, {"model_path": str(path)}
-    if path.exists():
-        raise FileNotFoundError(
-            f"{what}: model={text!r} is a file; expected a folder with config.json and model.safetensors "
-            "(what save_pretrained writes) or a hub id in the offline Hugging Face cache"
-        )
-    if not _looks_like_hub_id(text):
-        raise FileNotFoundError(
-            f"{what}: model folder {str(path)!r} does not exist; expected a folder with config.json and "
-            "model.safetensors (+ preprocessor_config.json) or a hub id such as 'facebook/dpt-dinov2-large-nyu'"
-        )
-    cache = hub_cache_dir(cache_dir)
-    repo = cache / ("models--" + text.replace("/", "--"))
-    hint = (
-        f"nothing is downloaded: put the repository's files (config.json, model.safetensors, "
-        f"preprocessor_config.json) in a folder and pass model=<folder>, or fill the cache where there is internet "
-        f"(`hf download {text}`) and point HF_HUB_CACHE or HF_HOME at it"
-    )
-    if not repo.is_dir():
-        raise FileNotFoundError(
-            f"{what}: model={text!r} is neither a folder nor a hub id in the offline Hugging Face cache "
-            f"{str(cache)!r} (no {repo.name}/); {hint}"
-        )
-    if _COMMIT.fullmatch(revision):
-        commit = revision
-    else:
-        ref = repo / "refs" / revision
-        if not ref.is_file():
-            raise FileNotFoundError(
-                f"{what}: hub id {text!r} is in the cache {str(cache)!r} but has no revision {revision!r} "
-                f"({ref} is missing); {hint}"
-            )
-        commit = ref.read_text().strip()
-    snapshot = repo / "snapshots" / commit
-    if not snapshot.is_dir():
-        raise FileNotFoundError(
-            f"{what}: hub id {text!r} revision {revision!r} points at commit {commit} but {snapshot} is missing; {hint}"
-        )
-    return snapshot, {"model_path": str(snapshot), "hub_id": text, "revision": revision, "commit": commit}
 
 
 def _read_json(path: Path, what: str) -> dict[str, Any]:
@@ -429,7 +355,7 @@ class _TransformersDepth:
         self.device, self.dtype = _torch_device_dtype(device, dtype, what)
         self.batch_size = batch_size
         self.flip_average = bool(flip_average)
-        folder, source = _resolve_model(model, cache_dir, revision, what)
+        folder, source = resolve_model_folder(model, cache_dir, revision, what)
         config_file = folder / "config.json"
         if not config_file.is_file():
             raise FileNotFoundError(
@@ -623,7 +549,8 @@ class Dinov2DptEstimator(_TransformersDepth):
         dtype: ``float32`` (default), ``bfloat16``, or ``float16`` (CUDA only).
         batch_size: images per forward pass.
         flip_average: average with the prediction on the mirrored image (twice the compute).
-        cache_dir: the hub cache to look hub ids up in (default: see :func:`hub_cache_dir`).
+        cache_dir: the hub cache to look hub ids up in (default: see
+            :func:`~monodiff9d.perception.depth.hub.hub_cache_dir`).
         revision: the cached branch, tag or commit of a hub id.
 
     The published preprocessing (used when the folder has no ``preprocessor_config.json``): no resize, ImageNet
