@@ -322,15 +322,18 @@ def _torch_device_dtype(
 
 
 class _TransformersDepth:
-    """Shared by the three estimators: loading, preprocessing, batching, mapping the prediction back.
+    """Shared by the three estimators: the one construction path (model folder, config, weights, preprocessing,
+    run options), batching, and mapping the prediction back.
 
-    Subclasses set ``backend``, ``model_type``, the ``transformers`` class name, the family's preprocessing
-    defaults, and check the loaded config in :meth:`_check_config`.
+    A subclass supplies only what differs: ``backend``, ``model_type``, the ``transformers`` class name, the hub
+    id used when no ``model`` is given (``default_model``), the family's preprocessing defaults, what the folder
+    should hold (``expected``), and the check of the loaded config in :meth:`_check_config`.
     """
 
     backend: ClassVar[str]
-    model_type: ClassVar[str]
-    model_class: ClassVar[str]
+    model_type: ClassVar[str]  # config.json's model_type
+    model_class: ClassVar[str]  # the transformers class, e.g. DPTForDepthEstimation
+    default_model: ClassVar[str]  # the hub id when model is None
     preprocessor_style: ClassVar[str]
     preprocessor_defaults: ClassVar[Mapping[str, Any]]
     expected: ClassVar[str]  # what the folder should hold, for the wrong-architecture error
@@ -340,8 +343,8 @@ class _TransformersDepth:
 
     def __init__(
         self,
-        model: str | os.PathLike[str],
         *,
+        model: str | os.PathLike[str] | None = None,
         device: str | torch.device = "cpu",
         dtype: str | torch.dtype = "float32",
         batch_size: int = 4,
@@ -349,69 +352,113 @@ class _TransformersDepth:
         cache_dir: str | os.PathLike[str] | None = None,
         revision: str = "main",
     ) -> None:
-        what = self.backend
-        if not (isinstance(batch_size, int) and not isinstance(batch_size, bool) and batch_size >= 1):
-            raise ValueError(f"{what}: batch_size should be an integer >= 1, got {batch_size!r}")
-        self.device, self.dtype = _torch_device_dtype(device, dtype, what)
-        self.batch_size = batch_size
-        self.flip_average = bool(flip_average)
-        folder, source = resolve_model_folder(model, cache_dir, revision, what)
-        config_file = folder / "config.json"
-        if not config_file.is_file():
-            raise FileNotFoundError(
-                f"{what}: {config_file} is missing; the model folder needs config.json and model.safetensors"
-            )
-        raw = _read_json(config_file, what)
-        if raw.get("model_type") != self.model_type:
-            other = _BACKEND_OF_MODEL_TYPE.get(raw.get("model_type"))
-            raise ValueError(
-                f"{what}: {config_file} is a {raw.get('model_type')!r} model; expected {self.expected}"
-                + (f" (this folder is for the {other!r} backend)" if other and other != self.backend else "")
-            )
-        weights = _weights_file(folder, what)
-
-        import transformers
-
-        cls = getattr(transformers, self.model_class)
-        try:
-            config = cls.config_class.from_pretrained(folder, local_files_only=True)
-        except (OSError, ValueError, TypeError, KeyError) as e:
-            raise ValueError(f"{what}: {config_file} is not a valid {cls.config_class.__name__}: {e}") from e
-        info = self._check_config(config, config_file)
-        try:
-            net, loading = cls.from_pretrained(
-                folder, config=config, dtype=self.dtype, local_files_only=True, output_loading_info=True
-            )
-        except Exception as e:  # safetensors, torch and transformers each raise their own types for a bad file
-            raise RuntimeError(f"{what}: could not load the weights {weights}: {type(e).__name__}: {e}") from e
-        missing = list(loading.get("missing_keys", ())) + [str(k) for k in loading.get("mismatched_keys", ())]
-        if missing:
-            # transformers would fill these with random values and only log a warning
-            raise RuntimeError(
-                f"{what}: {weights} lacks {len(missing)} of the {self.model_class} weights (e.g. {missing[:3]}); "
-                "it belongs to another architecture or size"
-            )
-        self.model = net.to(self.device).eval().requires_grad_(False)
-
-        pre_file = folder / "preprocessor_config.json"
-        pre = _read_json(pre_file, what) if pre_file.is_file() else {}
-        kind = pre.get("image_processor_type", "")
-        family = "ZoeDepthImageProcessor" if self.preprocessor_style == "zoedepth" else "DPTImageProcessor"
-        if kind and not kind.startswith(family):
-            raise ValueError(f"{what}: {pre_file} is for a {kind}; expected a {family} configuration")
+        """Check the run options, find the model folder, load and check its config and weights, read its
+        preprocessing; the arguments are documented on the backends. Errors start with the backend's name."""
+        self._set_run_options(device, dtype, batch_size, flip_average)
+        self._model_arg = model if model is not None else self._default_model()
+        folder, source = resolve_model_folder(self._model_arg, cache_dir, revision, self.backend)
+        config_file = self._check_model_type(folder)
+        weights = _weights_file(folder, self.backend)
+        config, info = self._load_config(folder, config_file)
+        self.model = self._load_network(folder, config, weights)
+        pre_file, pre = self._read_preprocessor_config(folder)
         self.preprocessing = _Preprocessing.from_config(
             self.preprocessor_style, self.preprocessor_defaults, pre, info["patch_size"], str(pre_file)
         )
         self.name = info.pop("name")
-        self.metadata = MappingProxyType(
+        self.metadata = self._metadata(source, weights, info, pre_file if pre else None)
+
+    # -- construction steps ------------------------------------------------------------------------------------
+
+    def _set_run_options(
+        self, device: str | torch.device, dtype: str | torch.dtype, batch_size: int, flip_average: bool
+    ) -> None:
+        """Check and set ``batch_size``, ``device``, ``dtype`` (a ``torch.dtype``) and ``flip_average``."""
+        if not (isinstance(batch_size, int) and not isinstance(batch_size, bool) and batch_size >= 1):
+            raise ValueError(f"{self.backend}: batch_size should be an integer >= 1, got {batch_size!r}")
+        self.device, self.dtype = _torch_device_dtype(device, dtype, self.backend)
+        self.batch_size = batch_size
+        self.flip_average = bool(flip_average)
+
+    def _default_model(self) -> str:
+        """The hub id to look up when no ``model`` is given."""
+        return self.default_model
+
+    def _check_model_type(self, folder: Path) -> Path:
+        """``folder/config.json``, after checking that its ``model_type`` is this backend's (read as plain JSON,
+        before ``transformers`` loads, so a wrong folder says which backend it is for)."""
+        config_file = folder / "config.json"
+        if not config_file.is_file():
+            raise FileNotFoundError(
+                f"{self.backend}: {config_file} is missing; the model folder needs config.json and model.safetensors"
+            )
+        found = _read_json(config_file, self.backend).get("model_type")
+        if found != self.model_type:
+            other = _BACKEND_OF_MODEL_TYPE.get(found)
+            raise ValueError(
+                f"{self.backend}: {config_file} is a {found!r} model; expected {self.expected}"
+                + (f" (this folder is for the {other!r} backend)" if other and other != self.backend else "")
+            )
+        return config_file
+
+    def _network_class(self) -> Any:
+        """The ``transformers`` model class; ``transformers`` is imported here, when a backend is built."""
+        import transformers
+
+        return getattr(transformers, self.model_class)
+
+    def _load_config(self, folder: Path, config_file: Path) -> tuple[Any, dict[str, Any]]:
+        """The ``transformers`` config of the folder and this backend's metadata entries from
+        :meth:`_check_config` (with ``name`` and ``patch_size``)."""
+        config_class = self._network_class().config_class
+        try:
+            config = config_class.from_pretrained(folder, local_files_only=True)
+        except (OSError, ValueError, TypeError, KeyError) as e:
+            raise ValueError(f"{self.backend}: {config_file} is not a valid {config_class.__name__}: {e}") from e
+        return config, self._check_config(config, config_file)
+
+    def _load_network(self, folder: Path, config: Any, weights: Path) -> torch.nn.Module:
+        """The network with every weight from ``weights``, in eval mode on the device, in the dtype, frozen."""
+        try:
+            net, loading = self._network_class().from_pretrained(
+                folder, config=config, dtype=self.dtype, local_files_only=True, output_loading_info=True
+            )
+        except Exception as e:  # safetensors, torch and transformers each raise their own types for a bad file
+            raise RuntimeError(f"{self.backend}: could not load the weights {weights}: {type(e).__name__}: {e}") from e
+        missing = list(loading.get("missing_keys", ())) + [str(k) for k in loading.get("mismatched_keys", ())]
+        if missing:
+            # transformers would fill these with random values and only log a warning
+            raise RuntimeError(
+                f"{self.backend}: {weights} lacks {len(missing)} of the {self.model_class} weights (e.g. "
+                f"{missing[:3]}); it belongs to another architecture or size"
+            )
+        return net.to(self.device).eval().requires_grad_(False)
+
+    def _read_preprocessor_config(self, folder: Path) -> tuple[Path, dict[str, Any]]:
+        """``folder/preprocessor_config.json`` and its contents (``{}`` when there is none: the family's
+        defaults apply), refused if it is for another family's image processor."""
+        pre_file = folder / "preprocessor_config.json"
+        pre = _read_json(pre_file, self.backend) if pre_file.is_file() else {}
+        kind = pre.get("image_processor_type", "")
+        family = "ZoeDepthImageProcessor" if self.preprocessor_style == "zoedepth" else "DPTImageProcessor"
+        if kind and not kind.startswith(family):
+            raise ValueError(f"{self.backend}: {pre_file} is for a {kind}; expected a {family} configuration")
+        return pre_file, pre
+
+    def _metadata(
+        self, source: Mapping[str, Any], weights: Path, info: Mapping[str, Any], pre_file: Path | None
+    ) -> Mapping[str, Any]:
+        """What was loaded and how it runs: the model and where it was found, the backend's ``info``, the
+        preprocessing and the run options."""
+        return MappingProxyType(
             {
                 "backend": self.backend,
-                "model": os.fspath(model),
+                "model": os.fspath(self._model_arg),
                 **source,
                 "weights": str(weights),
                 "architecture": self.model_class,
                 **info,
-                "preprocessor_config": str(pre_file) if pre else None,
+                "preprocessor_config": str(pre_file) if pre_file is not None else None,
                 "preprocessing": MappingProxyType(asdict(self.preprocessing)),
                 "input_size": self._input_size_text(),
                 "dtype": str(self.dtype).removeprefix("torch."),
@@ -514,30 +561,67 @@ def _size_choice(size: str | None, sizes: Mapping[str, int], what: str) -> str:
     return size
 
 
-def _check_dinov2_backbone(config: Any, size: str, sizes: Mapping[str, int], config_file: Path, what: str) -> Any:
-    bb = getattr(config, "backbone_config", None)
-    if bb is None or getattr(bb, "model_type", None) != "dinov2":
-        kind = getattr(bb, "model_type", None) if bb is not None else "no"
-        raise ValueError(f"{what}: {config_file} has a {kind!r} backbone; expected a DINOv2 backbone (backbone_config)")
-    if bb.hidden_size != sizes[size]:
-        actual = {v: k for k, v in sizes.items()}.get(bb.hidden_size, "unknown")
-        raise ValueError(
-            f"{what}: size={size!r} expects a DINOv2 hidden size of {sizes[size]}, but {config_file} has "
-            f"hidden_size {bb.hidden_size} ({actual}); pass size={actual!r} or the {size} model"
-            if actual != "unknown"
-            else f"{what}: size={size!r} expects a DINOv2 hidden size of {sizes[size]}, but {config_file} has "
-            f"hidden_size {bb.hidden_size}"
-        )
-    return bb
-
-
 def _tag(model: str | os.PathLike[str] | None, options: Sequence[str]) -> str:
     """The first of ``options`` that the model's id or folder name mentions ("nyu", "kitti", ...), or ""."""
     text = Path(os.fspath(model)).name.lower() if model is not None else ""
     return next((o for o in options if o in re.split(r"[^a-z0-9]+", text)), "")
 
 
-class Dinov2DptEstimator(_TransformersDepth):
+class _SizedDinov2Depth(_TransformersDepth):
+    """A backend on a DINOv2 backbone whose ViT is chosen by name (``size``, required and checked against the
+    loaded config's hidden size); ``default_model`` may name it as ``{size}`` (``large``) or ``{Size}``
+    (``Large``)."""
+
+    sizes: ClassVar[Mapping[str, int]]  # size name -> DINOv2 hidden size
+
+    def __init__(
+        self,
+        size: str | None = None,
+        *,
+        model: str | os.PathLike[str] | None = None,
+        device: str | torch.device = "cpu",
+        dtype: str | torch.dtype = "float32",
+        batch_size: int = 4,
+        flip_average: bool = False,
+        cache_dir: str | os.PathLike[str] | None = None,
+        revision: str = "main",
+    ) -> None:
+        self.size = _size_choice(size, self.sizes, self.backend)
+        super().__init__(
+            model=model,
+            device=device,
+            dtype=dtype,
+            batch_size=batch_size,
+            flip_average=flip_average,
+            cache_dir=cache_dir,
+            revision=revision,
+        )
+
+    def _default_model(self) -> str:
+        return self.default_model.format(size=self.size, Size=self.size.title())
+
+    def _dinov2_backbone(self, config: Any, config_file: Path) -> Any:
+        """The config's DINOv2 ``backbone_config``, checked to be of the chosen size."""
+        what, size, sizes = self.backend, self.size, self.sizes
+        bb = getattr(config, "backbone_config", None)
+        if bb is None or getattr(bb, "model_type", None) != "dinov2":
+            kind = getattr(bb, "model_type", None) if bb is not None else "no"
+            raise ValueError(
+                f"{what}: {config_file} has a {kind!r} backbone; expected a DINOv2 backbone (backbone_config)"
+            )
+        if bb.hidden_size != sizes[size]:
+            actual = {v: k for k, v in sizes.items()}.get(bb.hidden_size, "unknown")
+            raise ValueError(
+                f"{what}: size={size!r} expects a DINOv2 hidden size of {sizes[size]}, but {config_file} has "
+                f"hidden_size {bb.hidden_size} ({actual}); pass size={actual!r} or the {size} model"
+                if actual != "unknown"
+                else f"{what}: size={size!r} expects a DINOv2 hidden size of {sizes[size]}, but {config_file} has "
+                f"hidden_size {bb.hidden_size}"
+            )
+        return bb
+
+
+class Dinov2DptEstimator(_SizedDinov2Depth):
     """The paper's depth: a DINOv2 ViT backbone + DPT head trained on NYU Depth v2 (``DPTForDepthEstimation``).
 
     Args:
@@ -561,6 +645,8 @@ class Dinov2DptEstimator(_TransformersDepth):
     backend = "dinov2-dpt"
     model_type = "dpt"
     model_class = "DPTForDepthEstimation"
+    default_model = "facebook/dpt-dinov2-{size}-nyu"
+    sizes = DINOV2_HIDDEN_SIZES
     preprocessor_style = "dpt"
     expected = "a DPT depth model with a DINOv2 backbone (facebook/dpt-dinov2-<size>-nyu)"
     preprocessor_defaults: ClassVar[Mapping[str, Any]] = MappingProxyType(
@@ -580,36 +666,12 @@ class Dinov2DptEstimator(_TransformersDepth):
         }
     )
 
-    def __init__(
-        self,
-        size: str | None = None,
-        *,
-        model: str | os.PathLike[str] | None = None,
-        device: str | torch.device = "cpu",
-        dtype: str | torch.dtype = "float32",
-        batch_size: int = 4,
-        flip_average: bool = False,
-        cache_dir: str | os.PathLike[str] | None = None,
-        revision: str = "main",
-    ) -> None:
-        self.size = _size_choice(size, DINOV2_HIDDEN_SIZES, self.backend)
-        self._model_arg = model if model is not None else f"facebook/dpt-dinov2-{self.size}-nyu"
-        super().__init__(
-            self._model_arg,
-            device=device,
-            dtype=dtype,
-            batch_size=batch_size,
-            flip_average=flip_average,
-            cache_dir=cache_dir,
-            revision=revision,
-        )
-
     def _check_config(self, config: Any, config_file: Path) -> dict[str, Any]:
         if getattr(config, "is_hybrid", False):
             raise ValueError(
                 f"{self.backend}: {config_file} is a DPT-hybrid (ViT-hybrid) model; expected {self.expected}"
             )
-        bb = _check_dinov2_backbone(config, self.size, DINOV2_HIDDEN_SIZES, config_file, self.backend)
+        bb = self._dinov2_backbone(config, config_file)
         trained_on = _tag(self._model_arg, ("nyu", "kitti"))
         return {
             "name": "-".join(p for p in ("dinov2-dpt", self.size, trained_on) if p),
@@ -620,7 +682,7 @@ class Dinov2DptEstimator(_TransformersDepth):
         }
 
 
-class DepthAnythingMetricEstimator(_TransformersDepth):
+class DepthAnythingMetricEstimator(_SizedDinov2Depth):
     """Depth Anything V2 with a metric head (``DepthAnythingForDepthEstimation``, ``depth_estimation_type``
     ``"metric"``: ``max_depth * sigmoid``, 20 m for the indoor models).
 
@@ -637,9 +699,10 @@ class DepthAnythingMetricEstimator(_TransformersDepth):
     backend = "depth-anything-metric"
     model_type = "depth_anything"
     model_class = "DepthAnythingForDepthEstimation"
+    default_model = "depth-anything/Depth-Anything-V2-Metric-Indoor-{Size}-hf"
+    sizes: ClassVar[Mapping[str, int]] = MappingProxyType({"small": 384, "base": 768, "large": 1024})
     preprocessor_style = "dpt"
     expected = "a metric Depth Anything model (depth-anything/Depth-Anything-V2-Metric-Indoor-<Size>-hf)"
-    sizes: ClassVar[Mapping[str, int]] = MappingProxyType({"small": 384, "base": 768, "large": 1024})
     preprocessor_defaults: ClassVar[Mapping[str, Any]] = MappingProxyType(
         {
             "do_resize": True,
@@ -657,39 +720,13 @@ class DepthAnythingMetricEstimator(_TransformersDepth):
         }
     )
 
-    def __init__(
-        self,
-        size: str | None = None,
-        *,
-        model: str | os.PathLike[str] | None = None,
-        device: str | torch.device = "cpu",
-        dtype: str | torch.dtype = "float32",
-        batch_size: int = 4,
-        flip_average: bool = False,
-        cache_dir: str | os.PathLike[str] | None = None,
-        revision: str = "main",
-    ) -> None:
-        self.size = _size_choice(size, self.sizes, self.backend)
-        self._model_arg = (
-            model if model is not None else f"depth-anything/Depth-Anything-V2-Metric-Indoor-{self.size.title()}-hf"
-        )
-        super().__init__(
-            self._model_arg,
-            device=device,
-            dtype=dtype,
-            batch_size=batch_size,
-            flip_average=flip_average,
-            cache_dir=cache_dir,
-            revision=revision,
-        )
-
     def _check_config(self, config: Any, config_file: Path) -> dict[str, Any]:
         if config.depth_estimation_type != "metric":
             raise ValueError(
                 f"{self.backend}: {config_file} is a {config.depth_estimation_type!r} Depth Anything (depth up to an "
                 "unknown scale); expected depth_estimation_type 'metric' (Depth-Anything-V2-Metric-*)"
             )
-        bb = _check_dinov2_backbone(config, self.size, self.sizes, config_file, self.backend)
+        bb = self._dinov2_backbone(config, config_file)
         scene = _tag(self._model_arg, ("indoor", "outdoor"))
         return {
             "name": "-".join(p for p in ("depth-anything-metric", scene, self.size) if p),
@@ -704,8 +741,8 @@ class ZoeDepthEstimator(_TransformersDepth):
     """ZoeDepth (``ZoeDepthForDepthEstimation``: a BEiT backbone, DPT neck and metric bins).
 
     Args:
-        model: a folder or cached hub id; default ``Intel/zoedepth-nyu`` (also ``Intel/zoedepth-nyu-kitti``,
-            ``Intel/zoedepth-kitti``).
+        model: a folder or cached hub id; default (also for ``None``) ``Intel/zoedepth-nyu`` (also
+            ``Intel/zoedepth-nyu-kitti``, ``Intel/zoedepth-kitti``).
         device, dtype, batch_size, flip_average, cache_dir, revision: as :class:`Dinov2DptEstimator`
             (ZoeDepth's own evaluation averages with the mirrored image: ``flip_average=True``).
 
@@ -716,6 +753,7 @@ class ZoeDepthEstimator(_TransformersDepth):
     backend = "zoedepth"
     model_type = "zoedepth"
     model_class = "ZoeDepthForDepthEstimation"
+    default_model = "Intel/zoedepth-nyu"
     preprocessor_style = "zoedepth"
     expected = "a ZoeDepth model (Intel/zoedepth-nyu)"
     preprocessor_defaults: ClassVar[Mapping[str, Any]] = MappingProxyType(
@@ -734,27 +772,6 @@ class ZoeDepthEstimator(_TransformersDepth):
             "size_divisor": None,
         }
     )
-
-    def __init__(
-        self,
-        *,
-        model: str | os.PathLike[str] = "Intel/zoedepth-nyu",
-        device: str | torch.device = "cpu",
-        dtype: str | torch.dtype = "float32",
-        batch_size: int = 4,
-        flip_average: bool = False,
-        cache_dir: str | os.PathLike[str] | None = None,
-        revision: str = "main",
-    ) -> None:
-        super().__init__(
-            model,
-            device=device,
-            dtype=dtype,
-            batch_size=batch_size,
-            flip_average=flip_average,
-            cache_dir=cache_dir,
-            revision=revision,
-        )
 
     def _check_config(self, config: Any, config_file: Path) -> dict[str, Any]:
         bins = [dict(b) for b in config.bin_configurations]
