@@ -42,6 +42,7 @@ import argparse
 import math
 import os
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Literal
@@ -122,7 +123,13 @@ def detect_arch(state_dict: Mapping[str, torch.Tensor], source: str = "state_dic
 
 
 def _class_map(classes: str | Mapping[Any, Any] | None, num_classes: int, source: str) -> tuple[str, dict[int, int]]:
-    """(classes name, model label -> NOCS id)."""
+    """(classes name, model label -> NOCS id) for a model with ``num_classes`` outputs (background included).
+
+    ``classes`` None classifies the weights by that count: 7 are NOCS-class weights (``"nocs"``, labels 1..6 are
+    the NOCS ids), 91 torchvision's COCO weights (``"coco"``, mapped by :data:`COCO_TO_NOCS`); a name must agree
+    with the count; a mapping ``{model label: NOCS category name or id}`` is ``"custom"``. ``source`` names the
+    file in errors.
+    """
     if classes is None:
         classes = next((k for k, n in NUM_CLASSES.items() if n == num_classes), None)
         if classes is None:
@@ -233,6 +240,102 @@ def postprocess(
     return out
 
 
+def _check_options(
+    *,
+    arch: str | None,
+    score_threshold: float,
+    mask_threshold: float,
+    nms_iou: float | None,
+    max_detections: int,
+    rpn_proposals: int,
+    batch_size: int,
+    min_size: int,
+    max_size: int,
+) -> None:
+    """Refuse an unknown ``arch``, thresholds outside [0, 1], an ``nms_iou`` outside (0, 1], a count that is not
+    a positive whole number, and ``max_size < min_size`` (the options of :class:`MaskRCNNSegmenter`)."""
+    if arch is not None and arch not in _ARCH_KEYS:
+        raise ValueError(f"arch: expected 'v1' (maskrcnn_resnet50_fpn) or 'v2' (_v2) or None, got {arch!r}")
+    for name, v in (("score_threshold", score_threshold), ("mask_threshold", mask_threshold)):
+        if not 0.0 <= float(v) <= 1.0:
+            raise ValueError(f"{name}: expected a value in [0, 1], got {v!r}")
+    if nms_iou is not None and not 0.0 < float(nms_iou) <= 1.0:
+        raise ValueError(f"nms_iou: expected a value in (0, 1] or None, got {nms_iou!r}")
+    counts = {
+        "max_detections": max_detections,
+        "rpn_proposals": rpn_proposals,
+        "batch_size": batch_size,
+        "min_size": min_size,
+        "max_size": max_size,
+    }
+    for name, n in counts.items():
+        if int(n) != n or n < 1:
+            raise ValueError(f"{name}: expected a positive whole number, got {n!r}")
+    if max_size < min_size:
+        raise ValueError(f"max_size ({max_size}) must be at least min_size ({min_size})")
+
+
+@dataclass(frozen=True)
+class _WeightsFile:
+    """A weights file read and classified: ``source`` (its path, for errors and the metadata), the
+    ``state_dict``, the architecture ``arch`` and ``num_classes``, the box predictor's outputs with the background
+    (7: NOCS classes, 91: torchvision's COCO labels)."""
+
+    source: str
+    state_dict: dict[str, torch.Tensor]
+    arch: Literal["v1", "v2"]
+    num_classes: int
+
+
+def _read_weights_file(weights: str | os.PathLike[str], arch: str | None) -> _WeightsFile:
+    """:func:`read_weights` and :func:`detect_arch` on ``weights``; a given ``arch`` must be the file's."""
+    src = str(Path(weights))
+    sd = read_weights(src)
+    found = detect_arch(sd, src)
+    if arch is not None and arch != found:
+        raise ValueError(f"{src}: arch={arch!r} was asked for, but the file holds a {found} Mask R-CNN")
+    return _WeightsFile(src, sd, found, int(sd[_CLS_KEY].shape[0]))
+
+
+def _default_bn_eps(classes: str, arch: str) -> float:
+    """The backbone BatchNorm epsilon the weights were trained with: 0.0 for torchvision's COCO v1 weights (what
+    torchvision sets when it loads them), else PyTorch's 1e-5."""
+    return 0.0 if (classes == "coco" and arch == "v1") else 1e-5
+
+
+def _build_detector(
+    w: _WeightsFile,
+    *,
+    score_threshold: float,
+    detections_per_img: int,
+    min_size: int,
+    max_size: int,
+    rpn_proposals: int,
+    bn_eps: float,
+) -> nn.Module:
+    """The torchvision Mask R-CNN of ``w.arch`` with ``w``'s weights (every key and shape checked first), on the
+    CPU, in train mode; ``detections_per_img`` is torchvision's ``box_detections_per_img``."""
+    model = _BUILDERS[w.arch](
+        weights=None,
+        weights_backbone=None,
+        num_classes=w.num_classes,
+        min_size=int(min_size),
+        max_size=int(max_size),
+        # torchvision keeps float32 scores > box_score_thresh; ours are >= score_threshold
+        box_score_thresh=float(np.nextafter(np.float32(score_threshold), np.float32(-np.inf))),
+        box_detections_per_img=detections_per_img,
+        rpn_pre_nms_top_n_test=int(rpn_proposals),
+        rpn_post_nms_top_n_test=int(rpn_proposals),
+    )
+    _check_keys(w.state_dict, model.state_dict(), w.source)
+    # the keys were checked; only BatchNorm step counters may be absent
+    model.load_state_dict(w.state_dict, strict=False)
+    for m in model.backbone.body.modules():
+        if isinstance(m, nn.BatchNorm2d):
+            m.eps = float(bn_eps)
+    return model
+
+
 def _check_image(image: Any) -> np.ndarray:
     a = np.asarray(image)
     if a.ndim != 3 or a.shape[2] != 3 or a.dtype != np.uint8 or a.shape[0] < 1 or a.shape[1] < 1:
@@ -282,34 +385,20 @@ class MaskRCNNSegmenter:
         device: str | torch.device | None = None,
         batch_size: int = 4,
     ) -> None:
-        if arch is not None and arch not in _ARCH_KEYS:
-            raise ValueError(f"arch: expected 'v1' (maskrcnn_resnet50_fpn) or 'v2' (_v2) or None, got {arch!r}")
-        for name, v in (("score_threshold", score_threshold), ("mask_threshold", mask_threshold)):
-            if not 0.0 <= float(v) <= 1.0:
-                raise ValueError(f"{name}: expected a value in [0, 1], got {v!r}")
-        if nms_iou is not None and not 0.0 < float(nms_iou) <= 1.0:
-            raise ValueError(f"nms_iou: expected a value in (0, 1] or None, got {nms_iou!r}")
-        counts = {
-            "max_detections": max_detections,
-            "rpn_proposals": rpn_proposals,
-            "batch_size": batch_size,
-            "min_size": min_size,
-            "max_size": max_size,
-        }
-        for name, n in counts.items():
-            if int(n) != n or n < 1:
-                raise ValueError(f"{name}: expected a positive whole number, got {n!r}")
-        if max_size < min_size:
-            raise ValueError(f"max_size ({max_size}) must be at least min_size ({min_size})")
-        path = Path(weights)
-        src = str(path)
-        sd = read_weights(path)
-        found = detect_arch(sd, src)
-        if arch is not None and arch != found:
-            raise ValueError(f"{src}: arch={arch!r} was asked for, but the file holds a {found} Mask R-CNN")
-        num_classes = int(sd[_CLS_KEY].shape[0])
-        self.classes, self.class_map = _class_map(classes, num_classes, src)
-        self.arch = found
+        _check_options(
+            arch=arch,
+            score_threshold=score_threshold,
+            mask_threshold=mask_threshold,
+            nms_iou=nms_iou,
+            max_detections=max_detections,
+            rpn_proposals=rpn_proposals,
+            batch_size=batch_size,
+            min_size=min_size,
+            max_size=max_size,
+        )
+        w = _read_weights_file(weights, arch)
+        self.classes, self.class_map = _class_map(classes, w.num_classes, w.source)
+        self.arch = w.arch
         self.device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
         self.score_threshold = float(score_threshold)
         self.nms_iou = None if nms_iou is None else float(nms_iou)
@@ -317,37 +406,38 @@ class MaskRCNNSegmenter:
         self.mask_threshold = float(mask_threshold)
         self.max_detections = int(max_detections)
         self.batch_size = int(batch_size)
-        if bn_eps is None:
-            bn_eps = 0.0 if (self.classes == "coco" and found == "v1") else 1e-5
-
-        all_mapped = set(self.class_map) == set(range(1, num_classes))
-        model = _BUILDERS[found](
-            weights=None,
-            weights_backbone=None,
-            num_classes=num_classes,
-            min_size=int(min_size),
-            max_size=int(max_size),
-            # torchvision keeps float32 scores > box_score_thresh; ours are >= score_threshold
-            box_score_thresh=float(np.nextafter(np.float32(self.score_threshold), np.float32(-np.inf))),
-            # candidates for the mask head: when labels are dropped (COCO), take more than are returned
-            box_detections_per_img=self.max_detections if all_mapped else max(100, self.max_detections),
-            rpn_pre_nms_top_n_test=int(rpn_proposals),
-            rpn_post_nms_top_n_test=int(rpn_proposals),
+        bn_eps = _default_bn_eps(self.classes, w.arch) if bn_eps is None else bn_eps
+        model = _build_detector(
+            w,
+            score_threshold=self.score_threshold,
+            detections_per_img=self._detections_per_img(w.num_classes),
+            min_size=min_size,
+            max_size=max_size,
+            rpn_proposals=rpn_proposals,
+            bn_eps=bn_eps,
         )
-        _check_keys(sd, model.state_dict(), src)
-        model.load_state_dict(sd, strict=False)  # the keys were checked; only BatchNorm step counters may be absent
-        for m in model.backbone.body.modules():
-            if isinstance(m, nn.BatchNorm2d):
-                m.eps = float(bn_eps)
         self.model = model.eval().to(self.device)
-        self.name = f"maskrcnn-r50-fpn{'-v2' if found == 'v2' else ''}-{self.classes}"
+        self.name = f"maskrcnn-r50-fpn{'-v2' if w.arch == 'v2' else ''}-{self.classes}"
+        self.metadata: Mapping[str, Any] = self._describe(w, min_size, max_size, rpn_proposals, bn_eps)
+
+    def _detections_per_img(self, num_classes: int) -> int:
+        """The candidates the mask head runs on: ``max_detections`` when every model label maps to a category;
+        when labels are dropped (COCO's), at least 100, so that enough are left after dropping them."""
+        all_mapped = set(self.class_map) == set(range(1, num_classes))
+        return self.max_detections if all_mapped else max(100, self.max_detections)
+
+    def _describe(
+        self, w: _WeightsFile, min_size: int, max_size: int, rpn_proposals: int, bn_eps: float
+    ) -> Mapping[str, Any]:
+        """The metadata: the weights file and what it was read as, the class mapping (and the NOCS categories it
+        can never detect), and every option."""
         undetectable = sorted(category(c).name for c in set(NOCS_LABELS) - set(self.class_map.values()))
-        self.metadata: Mapping[str, Any] = MappingProxyType(
+        return MappingProxyType(
             {
-                "weights": src,
-                "arch": "maskrcnn_resnet50_fpn" + ("_v2" if found == "v2" else ""),
+                "weights": w.source,
+                "arch": "maskrcnn_resnet50_fpn" + ("_v2" if w.arch == "v2" else ""),
                 "classes": self.classes,
-                "num_classes": num_classes,
+                "num_classes": w.num_classes,
                 "class_map": {int(k): category(v).name for k, v in sorted(self.class_map.items())},
                 "undetectable": undetectable,
                 "note": ("COCO has no camera or can class: those are never detected" if self.classes == "coco" else ""),
