@@ -5,7 +5,8 @@ checkpoints). :func:`gather` returns it all as one JSON-ready dict; ``monodiff9d
 Versions come from :mod:`importlib.metadata` (no package is imported for them); only the device
 facts import torch, and the packaged Lite0 path is :func:`monodiff9d.model.backbones.packaged_lite0_weights`.
 Cache locations follow the libraries' own rules (``TORCH_HOME``; ``HF_HUB_CACHE``, ``HF_HOME``) but are
-resolved here without importing torch or huggingface_hub.
+resolved here without importing torch or huggingface_hub. :func:`hf_hub_cache_dir` is also where the depth backends
+look hub ids up (:mod:`monodiff9d.perception.depth.hub`), so ``monodiff9d env`` lists the cache they read.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import importlib.metadata
 import os
 import platform
+import re
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -39,6 +41,8 @@ CHECKPOINT_SUFFIXES: tuple[str, ...] = (".pt", ".pth")
 #: At most this many local checkpoints are listed (``truncated`` says when more were found).
 MAX_CHECKPOINTS = 200
 NOT_INSTALLED = "not installed"
+# $NAME or ${NAME}, as os.path.expandvars spells them on POSIX
+_VAR = re.compile(r"\$(\w+|\{[^}]*\})", re.ASCII)
 
 
 def package_versions(packages: tuple[str, ...] = PACKAGES) -> dict[str, str]:
@@ -102,13 +106,30 @@ def torch_hub_checkpoints_dir(environ: Mapping[str, str] | None = None) -> Path:
 
 
 def hf_hub_cache_dir(environ: Mapping[str, str] | None = None) -> Path:
-    """The Hugging Face hub cache: ``$HF_HUB_CACHE``, else ``$HF_HOME/hub``, else ``~/.cache/huggingface/hub``."""
+    """The Hugging Face hub cache, by ``huggingface_hub``'s rules: ``HF_HUB_CACHE`` (or the legacy
+    ``HUGGINGFACE_HUB_CACHE``), else ``HF_HOME/hub``, else ``XDG_CACHE_HOME/huggingface/hub``, else
+    ``~/.cache/huggingface/hub``. As in ``huggingface_hub``, ``~`` and then ``$NAME`` / ``${NAME}`` are expanded
+    in the chosen value. One difference: an empty variable counts as unset here, where ``huggingface_hub`` would
+    take it for the current folder.
+
+    ``environ`` (default ``os.environ``) is read at each call, the variables named in the value included (``~`` is
+    the process's home); ``huggingface_hub`` reads its own once, at import, so a variable set afterwards would be
+    missed.
+    """
     environ = os.environ if environ is None else environ
-    cache = environ.get("HF_HUB_CACHE") or environ.get("HUGGINGFACE_HUB_CACHE")
-    if cache:
-        return Path(cache).expanduser()
-    home = environ.get("HF_HOME")
-    return (Path(home).expanduser() if home else _cache_home(environ) / "huggingface") / "hub"
+    text = (
+        environ.get("HF_HUB_CACHE")
+        or environ.get("HUGGINGFACE_HUB_CACHE")
+        or os.path.join(environ.get("HF_HOME") or os.path.join(_cache_home(environ), "huggingface"), "hub")
+    )
+    return _expand(text, environ)
+
+
+def _expand(text: str, environ: Mapping[str, str]) -> Path:
+    """``os.path.expandvars(os.path.expanduser(text))`` with the variables read from ``environ`` (unknown ones
+    left as written), which is how ``huggingface_hub`` expands its cache variables."""
+    text = os.path.expanduser(text)
+    return Path(_VAR.sub(lambda m: environ.get(m.group(1).removeprefix("{").removesuffix("}"), m.group(0)), text))
 
 
 def torchvision_weights(directory: Path | None = None) -> dict[str, Any]:

@@ -3,6 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
@@ -78,11 +82,63 @@ def test_env_text_names_what_it_found(fake_machine, capsys):
     assert "bert" not in out
 
 
-def test_cache_locations_follow_the_libraries_rules(tmp_path):
+def test_hf_hub_cache_dir_follows_huggingface_hubs_rules(tmp_path, monkeypatch):
+    """The one lookup of the hub cache (``monodiff9d env``'s, and the depth backends' for hub ids): which variable
+    wins, empty ones skipped, ``~`` and then ``$NAME`` / ``${NAME}`` expanded, the names read from the same
+    mapping."""
+    monkeypatch.setenv("HOME", str(tmp_path / "user"))
+
+    def find(**env: str) -> str:
+        return environment.hf_hub_cache_dir(env).as_posix()
+
+    user = (tmp_path / "user").as_posix()
+    assert find() == f"{user}/.cache/huggingface/hub"
+    assert find(XDG_CACHE_HOME="/x") == "/x/huggingface/hub"
+    assert find(XDG_CACHE_HOME="/x", HF_HOME="/h") == "/h/hub"
+    assert find(HF_HOME="/h", HUGGINGFACE_HUB_CACHE="/legacy") == "/legacy"
+    assert find(HUGGINGFACE_HUB_CACHE="/legacy", HF_HUB_CACHE="/a") == "/a"
+    assert find(HF_HUB_CACHE="", HF_HOME="/h") == "/h/hub"  # empty counts as unset (huggingface_hub: the cwd)
+    assert find(HF_HUB_CACHE="~/hub") == f"{user}/hub"
+    assert find(XDG_CACHE_HOME="~/c") == f"{user}/c/huggingface/hub"
+    assert find(HF_HOME="$ROOT/hf", ROOT="/r") == "/r/hf/hub"
+    assert find(HF_HUB_CACHE="${ROOT}x/$NOPE", ROOT="/r") == "/rx/$NOPE"  # an unknown name is left as written
+
+
+def test_hf_hub_cache_dir_agrees_with_huggingface_hub(tmp_path):
+    """The same cases through ``huggingface_hub.constants`` itself (reloaded per case in a fresh interpreter, as it
+    reads the environment at import)."""
+    pytest.importorskip("huggingface_hub")
+    cases = [
+        {},
+        {"XDG_CACHE_HOME": "~/c"},
+        {"HF_HOME": "$ROOT/hf", "ROOT": str(tmp_path)},
+        {"HUGGINGFACE_HUB_CACHE": "~/legacy", "HF_HOME": "/h"},
+        {"HF_HUB_CACHE": "${ROOT}/x/$NOPE", "HUGGINGFACE_HUB_CACHE": "/legacy", "ROOT": str(tmp_path)},
+    ]
+    code = """
+import importlib, json, os, sys
+import huggingface_hub.constants as c
+from monodiff9d import environment
+names = ("HF_HUB_CACHE", "HUGGINGFACE_HUB_CACHE", "HF_HOME", "XDG_CACHE_HOME")
+got = []
+for case in json.loads(sys.argv[1]):
+    for name in names:
+        os.environ.pop(name, None)
+    os.environ.update(case)
+    got.append([str(environment.hf_hub_cache_dir()), os.path.normpath(importlib.reload(c).HF_HUB_CACHE)])
+print(json.dumps(got))
+"""
+    src = str(Path(environment.__file__).resolve().parents[1])
+    path = os.pathsep.join([src, *filter(None, [os.environ.get("PYTHONPATH")])])
+    env = {**os.environ, "HOME": str(tmp_path / "user"), "PYTHONPATH": path}
+    r = subprocess.run([sys.executable, "-c", code, json.dumps(cases)], capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr
+    for case, (ours, theirs) in zip(cases, json.loads(r.stdout), strict=True):
+        assert ours == theirs, case
+
+
+def test_torch_cache_location_follows_torchs_rules(tmp_path):
     home = str(tmp_path)
-    assert environment.hf_hub_cache_dir({"HF_HUB_CACHE": "/a"}).as_posix() == "/a"
-    assert environment.hf_hub_cache_dir({"HF_HOME": "/h"}).as_posix() == "/h/hub"
-    assert environment.hf_hub_cache_dir({"XDG_CACHE_HOME": home}) == tmp_path / "huggingface" / "hub"
     assert environment.torch_hub_checkpoints_dir({"TORCH_HOME": "/t"}).as_posix() == "/t/hub/checkpoints"
     assert environment.torch_hub_checkpoints_dir({"XDG_CACHE_HOME": home}) == tmp_path / "torch" / "hub" / "checkpoints"
 
