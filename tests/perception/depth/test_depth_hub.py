@@ -1,4 +1,4 @@
-"""The offline Hugging Face hub-cache lookup on fake cache folders: where the cache is, what counts as a hub id,
+"""The offline Hugging Face hub-cache lookup on fake cache folders: which cache is read, what counts as a hub id,
 and which folder a folder / hub id / revision resolves to (or the error naming what is missing)."""
 
 from __future__ import annotations
@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 
+from monodiff9d import environment
 from monodiff9d.perception.depth.hub import hub_cache_dir, is_hub_id, resolve_model_folder
 
 COMMIT = "0123456789abcdef0123456789abcdef01234567"
@@ -33,20 +34,12 @@ def _repo(cache: Path, hub_id: str = "org/model", ref: str | None = "main") -> P
     return snap
 
 
-def test_hub_cache_dir_order(clean_env, tmp_path):
-    assert hub_cache_dir() == tmp_path / "user" / ".cache" / "huggingface" / "hub"
-    clean_env.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
-    assert hub_cache_dir() == tmp_path / "xdg" / "huggingface" / "hub"
+def test_hub_cache_dir_is_the_given_folder_or_the_environments(clean_env, tmp_path):
+    """The lookup rules are environment.hf_hub_cache_dir's, tested in tests/cli/test_env.py; here only that a given
+    folder wins and that otherwise the environment's folder is the one used."""
     clean_env.setenv("HF_HOME", str(tmp_path / "home"))
-    assert hub_cache_dir() == tmp_path / "home" / "hub"
-    clean_env.setenv("HUGGINGFACE_HUB_CACHE", str(tmp_path / "legacy"))
-    assert hub_cache_dir() == tmp_path / "legacy"
-    clean_env.setenv("HF_HUB_CACHE", "~/hub")  # expanded
-    assert hub_cache_dir() == tmp_path / "user" / "hub"
-    assert hub_cache_dir(tmp_path / "given") == tmp_path / "given"  # an explicit folder wins
-    clean_env.setenv("WHERE", str(tmp_path / "var"))
-    clean_env.setenv("HF_HUB_CACHE", "$WHERE/hub")  # variables expanded too
-    assert hub_cache_dir() == tmp_path / "var" / "hub"
+    assert hub_cache_dir() == environment.hf_hub_cache_dir() == tmp_path / "home" / "hub"
+    assert hub_cache_dir("~/given") == tmp_path / "user" / "given"
 
 
 @pytest.mark.parametrize(

@@ -20,6 +20,8 @@ import re
 from pathlib import Path
 from typing import Any
 
+from monodiff9d.environment import hf_hub_cache_dir
+
 __all__ = ["hub_cache_dir", "is_hub_id", "resolve_model_folder"]
 
 _COMMIT = re.compile(r"[0-9a-f]{40}")
@@ -27,20 +29,10 @@ _HUB_ID = re.compile(r"[A-Za-z0-9][\w.-]*/[\w.-]+")
 
 
 def hub_cache_dir(cache_dir: str | os.PathLike[str] | None = None) -> Path:
-    """The Hugging Face hub cache folder: ``cache_dir`` if given, else ``HF_HUB_CACHE`` (or the legacy
-    ``HUGGINGFACE_HUB_CACHE``), else ``HF_HOME/hub``, else ``XDG_CACHE_HOME/huggingface/hub``, else
-    ``~/.cache/huggingface/hub``. The environment is read at each call (``huggingface_hub`` reads it once, at
-    import, so a variable set afterwards would be missed)."""
-    if cache_dir is not None:
-        return Path(cache_dir).expanduser()
-    env = os.environ
-    for var in ("HF_HUB_CACHE", "HUGGINGFACE_HUB_CACHE"):
-        if env.get(var):
-            return Path(os.path.expandvars(env[var])).expanduser()
-    if env.get("HF_HOME"):
-        return Path(os.path.expandvars(env["HF_HOME"])).expanduser() / "hub"
-    xdg = env.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(xdg) / "huggingface" / "hub"
+    """The Hugging Face hub cache folder: ``cache_dir`` if given (``~`` expanded), else the one the environment
+    names, :func:`monodiff9d.environment.hf_hub_cache_dir` (``HF_HUB_CACHE``, else ``HF_HOME/hub``, ..., read at
+    each call), the folder ``monodiff9d env`` lists."""
+    return Path(cache_dir).expanduser() if cache_dir is not None else hf_hub_cache_dir()
 
 
 def is_hub_id(model: str) -> bool:
