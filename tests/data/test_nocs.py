@@ -8,6 +8,7 @@ import pytest
 from monodiff9d.data.frames import DATA_ENV, resolve_root
 from monodiff9d.data.nocs import (
     NocsFrameRef,
+    NocsRoot,
     discover_frames,
     model_extents,
     mrcnn_dir,
@@ -103,6 +104,18 @@ def test_root_from_argument_or_environment(tmp_path, monkeypatch, real275_dir):
     assert [f.key for f in nocs_frames(None, "Real", "test", discover=True)] == ["Real/test/scene_4/0004"]
     with pytest.raises(NotADirectoryError, match=r"nowhere: dataset root is not a folder"):
         resolve_root(tmp_path / "nowhere")
+
+
+def test_a_resolved_root_is_handed_down_as_it_is(tmp_path, monkeypatch, real275_dir):
+    monkeypatch.setenv(DATA_ENV, str(real275_dir))
+    data = NocsRoot.resolve(None)
+    assert data.path == real275_dir and NocsRoot.resolve(data) is data
+    assert data.splits() == [("Real", "test")] and data.folder("Real") == "Real"
+    monkeypatch.setenv(DATA_ENV, str(tmp_path / "gone"))  # not looked up again: the resolved root is used
+    assert nocs_frames(data, "Real", "test", discover=True) == data.frames("Real", "test", discover=True)
+    assert [f.key for f in data.frames("Real", "test", discover=True)] == ["Real/test/scene_4/0004"]
+    with pytest.raises(NotADirectoryError, match=r"gone: dataset root is not a folder"):
+        NocsRoot.resolve(None)
 
 
 def test_discovery_and_paths(real275_dir):

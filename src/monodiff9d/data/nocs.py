@@ -284,8 +284,82 @@ def synthetic_intrinsics(root: Path, split: str) -> Intrinsics:
         raise ValueError(f"{path}: no intrinsics recorded for split {split!r} ({type(e).__name__}: {e})") from None
 
 
+def _synthetic_splits(root: Path) -> set[str]:
+    """The splits a synthetic root's ``dataset.json`` names (none when it is absent or unreadable)."""
+    path = root / "dataset.json"
+    if not path.is_file():
+        return set()
+    try:
+        meta = read_json(path, "the synthetic generator's dataset.json")
+        return set(meta.get("splits", {})) if isinstance(meta, dict) else set()
+    except ValueError:
+        return set()
+
+
+@dataclass(frozen=True)
+class NocsRoot:
+    """A NOCS-layout dataset root, resolved once (:func:`~monodiff9d.data.frames.resolve_root`): its splits and
+    their frames. Hand it down instead of the root so that one call resolves the root (the ``$MONODIFF9D_DATA``
+    default, ``~``, the folder check) once.
+
+    Attributes:
+        path: the root folder (it exists).
+    """
+
+    path: Path
+
+    @classmethod
+    def resolve(cls, root: str | os.PathLike[str] | NocsRoot | None) -> NocsRoot:
+        """``root`` itself when it is a :class:`NocsRoot`, else its resolved folder (None: ``$MONODIFF9D_DATA``).
+
+        Raises:
+            ValueError: no root given and the environment variable is not set.
+            NotADirectoryError: the folder does not exist.
+        """
+        return root if isinstance(root, NocsRoot) else cls(resolve_root(root))
+
+    def folder(self, dataset: str) -> str:
+        """The folder of ``dataset`` under the root (:func:`dataset_folder`)."""
+        return dataset_folder(self.path, dataset)
+
+    def splits(self) -> list[tuple[str, str]]:
+        """The ``(dataset, split)`` pairs present (a split list or ``*_color.png`` frames), in :data:`NOCS_SPLITS`
+        order; the CAMERA splits of a synthetic root (``dataset.json`` names them) are given as ``synthetic``."""
+        synthetic = _synthetic_splits(self.path)
+        out = []
+        for folder, split in NOCS_SPLITS:
+            if list_path(self.path, folder, split).is_file() or discover_frames(self.path, folder, split):
+                out.append(("synthetic" if folder == "CAMERA" and split in synthetic else folder, split))
+        return out
+
+    def frames(
+        self,
+        dataset: str,
+        split: str,
+        *,
+        list_file: str | os.PathLike[str] | None = None,
+        discover: bool = False,
+        intrinsics: Intrinsics | None = None,
+    ) -> list[NocsFrameRef]:
+        """The frames of a split, in list order; the arguments and errors are :func:`nocs_frames`'."""
+        root = self.path
+        folder = self.folder(dataset)
+        if intrinsics is None:
+            intrinsics = synthetic_intrinsics(root, split) if dataset == "synthetic" else DATASET_INTRINSICS[dataset]
+        path = Path(list_file) if list_file is not None else list_path(root, dataset, split)
+        if path.is_file() or not discover:
+            names = read_split_list(path)
+        else:
+            names = discover_frames(root, dataset, split)
+            if not names:
+                raise FileNotFoundError(
+                    f"{path}: no split list, and no {folder}/{split}/*/*_color.png frames under {root}"
+                )
+        return [NocsFrameRef(root, f"{folder}/{n}", dataset, split, intrinsics) for n in names]
+
+
 def nocs_frames(
-    root: str | os.PathLike[str] | None,
+    root: str | os.PathLike[str] | NocsRoot | None,
     dataset: str,
     split: str,
     *,
@@ -296,7 +370,7 @@ def nocs_frames(
     """The frames of a NOCS-layout split, in list order.
 
     Args:
-        root: dataset root (None: ``$MONODIFF9D_DATA``).
+        root: dataset root (None: ``$MONODIFF9D_DATA``), or a :class:`NocsRoot` (not resolved again).
         dataset: 'CAMERA', 'Real' or 'synthetic' (the generator's scenes, CAMERA folder layout).
         split: 'train', 'val' or 'test'.
         list_file: the split list (default ``<root>/<CAMERA|Real>/<split>_list.txt``).
@@ -305,18 +379,7 @@ def nocs_frames(
     Raises:
         FileNotFoundError: the split list is missing (and ``discover`` is off, or nothing was found).
     """
-    root = resolve_root(root)
-    folder = dataset_folder(root, dataset)
-    if intrinsics is None:
-        intrinsics = synthetic_intrinsics(root, split) if dataset == "synthetic" else DATASET_INTRINSICS[dataset]
-    path = Path(list_file) if list_file is not None else list_path(root, dataset, split)
-    if path.is_file() or not discover:
-        names = read_split_list(path)
-    else:
-        names = discover_frames(root, dataset, split)
-        if not names:
-            raise FileNotFoundError(f"{path}: no split list, and no {folder}/{split}/*/*_color.png frames under {root}")
-    return [NocsFrameRef(root, f"{folder}/{n}", dataset, split, intrinsics) for n in names]
+    return NocsRoot.resolve(root).frames(dataset, split, list_file=list_file, discover=discover, intrinsics=intrinsics)
 
 
 # ----------------------------------------------------------------------------------------------

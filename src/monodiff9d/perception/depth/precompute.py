@@ -41,10 +41,10 @@ from typing import Any, Literal
 import numpy as np
 
 from monodiff9d.data.codecs import read_depth_array
-from monodiff9d.data.frames import FrameRef, resolve_root
-from monodiff9d.data.nocs import NOCS_SPLITS, NocsFrameRef, dataset_folder, discover_frames, list_path, nocs_frames
+from monodiff9d.data.frames import FrameRef
+from monodiff9d.data.nocs import NocsFrameRef, NocsRoot
 from monodiff9d.data.sources import DINOV2_DEPTH, DepthFile, DepthSource
-from monodiff9d.io import atomic_open, atomic_write_text, read_json
+from monodiff9d.io import atomic_open, atomic_write_text
 from monodiff9d.perception.base import check_depth_output
 
 __all__ = [
@@ -110,56 +110,43 @@ def env_shard(environ: Mapping[str, str] | None = None) -> tuple[int, int] | Non
         raise ValueError(f"RANK/WORLD_SIZE environment: expected 0 <= RANK < WORLD_SIZE, got {text}") from None
 
 
-def _synthetic_splits(root: Path) -> set[str]:
-    path = root / "dataset.json"
-    if not path.is_file():
-        return set()
-    try:
-        meta = read_json(path, "the synthetic generator's dataset.json")
-        return set(meta.get("splits", {})) if isinstance(meta, dict) else set()
-    except ValueError:
-        return set()
-
-
-def available_splits(root: str | os.PathLike[str] | None) -> list[tuple[str, str]]:
+def available_splits(root: str | os.PathLike[str] | NocsRoot | None) -> list[tuple[str, str]]:
     """The NOCS-layout splits present under ``root`` (a split list or ``*_color.png`` frames); the CAMERA
-    splits of a synthetic root (``dataset.json`` names them) are given as ``synthetic``."""
-    root = resolve_root(root)
-    synthetic = _synthetic_splits(root)
-    out = []
-    for folder, split in NOCS_SPLITS:
-        if list_path(root, folder, split).is_file() or discover_frames(root, folder, split):
-            out.append(("synthetic" if folder == "CAMERA" and split in synthetic else folder, split))
-    return out
+    splits of a synthetic root (``dataset.json`` names them) are given as ``synthetic``
+    (:meth:`~monodiff9d.data.nocs.NocsRoot.splits`)."""
+    return NocsRoot.resolve(root).splits()
 
 
 def split_frames(
-    root: str | os.PathLike[str] | None, splits: Iterable[str | tuple[str, str]] | None = None
+    root: str | os.PathLike[str] | NocsRoot | None, splits: Iterable[str | tuple[str, str]] | None = None
 ) -> list[NocsFrameRef]:
     """The frames of ``splits`` (default: :func:`available_splits`), split after split, in list order.
+
+    ``root``: a folder (None: ``$MONODIFF9D_DATA``) or a :class:`~monodiff9d.data.nocs.NocsRoot`, which is used as
+    it is (the root is not resolved again).
 
     Raises:
         NotADirectoryError: no such root.
         ValueError: a malformed split, or no split found under the root.
         FileNotFoundError: a split with neither a split list nor frames.
     """
-    root = resolve_root(root)
-    pairs = [parse_split(s) for s in splits] if splits is not None else available_splits(root)
+    data = NocsRoot.resolve(root)
+    pairs = [parse_split(s) for s in splits] if splits is not None else data.splits()
     if not pairs:
         raise ValueError(
-            f"{root}: no NOCS-layout split found (expected CAMERA/<split>_list.txt, Real/<split>_list.txt or "
+            f"{data.path}: no NOCS-layout split found (expected CAMERA/<split>_list.txt, Real/<split>_list.txt or "
             "their <split>/<scene>/<frame>_color.png); name the splits to precompute"
         )
     frames: list[NocsFrameRef] = []
     for dataset, split in pairs:
         try:
-            frames += nocs_frames(root, dataset, split, discover=True)
+            frames += data.frames(dataset, split, discover=True)
         except FileNotFoundError:
-            found = ", ".join(f"{d}/{s}" for d, s in available_splits(root)) or "none"
-            folder = dataset_folder(root, dataset)
+            found = ", ".join(f"{d}/{s}" for d, s in data.splits()) or "none"
+            folder = data.folder(dataset)
             raise FileNotFoundError(
                 f"split {dataset}/{split}: no {folder}/{split}_list.txt and no "
-                f"{folder}/{split}/<scene>/<frame>_color.png under {root} (splits found: {found})"
+                f"{folder}/{split}/<scene>/<frame>_color.png under {data.path} (splits found: {found})"
             ) from None
     return frames
 
@@ -409,7 +396,7 @@ def default_summary_path(root: str | os.PathLike[str], suffix: str, shard: tuple
 
 
 def precompute(
-    root: str | os.PathLike[str] | None,
+    root: str | os.PathLike[str] | NocsRoot | None,
     estimator: str,
     *,
     splits: Iterable[str | tuple[str, str]] | None = None,
@@ -427,7 +414,7 @@ def precompute(
     """Precompute the depth of backend ``estimator`` for the frames of ``splits`` under ``root``.
 
     Args:
-        root: the NOCS-layout root (None: ``$MONODIFF9D_DATA``).
+        root: the NOCS-layout root (None: ``$MONODIFF9D_DATA``), or a resolved :class:`~monodiff9d.data.nocs.NocsRoot`.
         estimator: a registered depth backend (``simulated-lvm``, ``dinov2-dpt``, ...).
         splits: ``'DATASET/SPLIT'`` strings (``Real/test``, ``CAMERA/train``, ``synthetic/val``); default
             every split found (:func:`available_splits`).
@@ -440,7 +427,7 @@ def precompute(
     """
     from monodiff9d.perception.registry import backend, depth_source
 
-    root = resolve_root(root)
+    data = NocsRoot.resolve(root)  # once: the split listing and the frame readers are handed the resolved root
     backend("depth", estimator)  # an unknown name fails before the frames are listed
     if isinstance(shard, str):
         shard = parse_shard(shard)
@@ -448,8 +435,8 @@ def precompute(
         shard = env_shard() or (0, 1)
     i, n = parse_shard(f"{shard[0]}/{shard[1]}")
     suffix = DepthFile(suffix if suffix is not None else default_suffix(estimator)).suffix
-    pairs = [parse_split(x) for x in splits] if splits is not None else available_splits(root)
-    frames = split_frames(root, pairs)[i::n]
+    pairs = [parse_split(x) for x in splits] if splits is not None else data.splits()
+    frames = split_frames(data, pairs)[i::n]
     options = dict(options or {})
     source = depth_source(estimator, **options)
     if on_start is not None:
@@ -465,12 +452,12 @@ def precompute(
         on_progress=on_progress,
         estimator=estimator,
     )
-    s.root = str(root)
+    s.root = str(data.path)
     s.splits = [f"{d}/{sp}" for d, sp in pairs]
     s.shard = f"{i}/{n}"
     s.options = _json_safe(options)
     if summary_path is not False:
-        path = Path(summary_path) if summary_path is not None else default_summary_path(root, suffix, (i, n))
+        path = Path(summary_path) if summary_path is not None else default_summary_path(data.path, suffix, (i, n))
         s.summary_file = str(path)
         atomic_write_text(path, json.dumps(s.to_dict(), indent=2) + "\n")
     return s
