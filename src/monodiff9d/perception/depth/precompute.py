@@ -254,6 +254,7 @@ class PrecomputeSummary:
 
 
 def _estimator_info(source: Any) -> tuple[Any, Mapping[str, Any]]:
+    """The image-only estimator behind ``source`` (None for a dataset source) and the metadata to report."""
     est = getattr(source, "estimator", None)
     meta = getattr(est, "metadata", None) if est is not None else None
     if meta is None:
@@ -262,8 +263,152 @@ def _estimator_info(source: Any) -> tuple[Any, Mapping[str, Any]]:
 
 
 def _write_depth(path: Path, depth: np.ndarray) -> None:
+    """Save an ``(H, W)`` depth map, metres, as float32 ``.npy``, atomically."""
     with atomic_open(path) as f:
         np.save(f, np.ascontiguousarray(depth, dtype=np.float32), allow_pickle=False)
+
+
+def _checked_suffix(suffix: str, batch_size: int, max_failures: int | None) -> str:
+    """``suffix`` validated, a leading ``'_'`` dropped; a bad ``batch_size`` or ``max_failures`` raises ValueError."""
+    suffix = DepthFile(suffix).suffix
+    if batch_size < 1:
+        raise ValueError(f"batch_size: expected a positive integer, got {batch_size}")
+    if max_failures is not None and max_failures < 0:
+        raise ValueError(f"max_failures: expected a non-negative integer or None, got {max_failures}")
+    return suffix
+
+
+def _new_summary(
+    source: DepthSource, suffix: str, batch_size: int, frames: int, estimator: str | None
+) -> PrecomputeSummary:
+    """The summary of a run of ``source`` over ``frames`` frames before any is done: names, metadata, settings."""
+    src_name = str(getattr(source, "name", type(source).__name__))
+    _, meta = _estimator_info(source)
+    return PrecomputeSummary(
+        estimator=estimator or src_name,
+        source=src_name,
+        simulated=bool(meta.get("simulated", False)),
+        metadata=_json_safe(meta),
+        suffix=suffix,
+        batch_size=batch_size,
+        frames=frames,
+    )
+
+
+_Loaded = tuple[FrameRef, np.ndarray, Any]  # a frame, its (H, W, 3) uint8 image and its Intrinsics
+
+
+class _Run:
+    """One precompute run: estimates and writes the frames' depth and counts what became of each in ``summary``.
+
+    A backend with ``estimate_batch`` (the image-only estimator behind an
+    :class:`~monodiff9d.perception.adapters.EstimatorDepth`, or the source itself) gets ``summary.batch_size``
+    frames per call.
+    """
+
+    def __init__(
+        self,
+        source: DepthSource,
+        summary: PrecomputeSummary,
+        max_failures: int | None,
+        on_progress: Callable[[int], Any] | None,
+    ) -> None:
+        self.source, self.summary = source, summary
+        self.max_failures, self.on_progress = max_failures, on_progress
+        est, _ = _estimator_info(source)
+        self.est_batch = getattr(est, "estimate_batch", None) if est is not None else None
+        self.src_batch = getattr(source, "estimate_batch", None)
+        self.batched = summary.batch_size > 1 and (self.est_batch is not None or self.src_batch is not None)
+
+    def tick(self) -> None:
+        """Report one finished frame (done, skipped or failed) to ``on_progress``."""
+        if self.on_progress is not None:
+            self.on_progress(1)
+
+    def fail(self, ref: FrameRef, e: Exception) -> None:
+        """Count ``ref`` as failed with ``e`` (the first failures are listed) and stop past ``max_failures``."""
+        s = self.summary
+        s.failed += 1
+        if len(s.failures) < _KEEP_FAILURES:
+            s.failures.append((ref.key, f"{type(e).__name__}: {e}"))
+        if self.max_failures is not None and s.failed > self.max_failures and not s.stopped:
+            s.stopped = f"more than {self.max_failures} frames failed"
+        self.tick()
+
+    def finish(self, ref: FrameRef, rgb: np.ndarray, depth: Any) -> None:
+        """Check ``depth`` against the ``(H, W, 3)`` image and write it to ``ref``'s file."""
+        try:
+            d = check_depth_output(depth, rgb.shape, f"{self.summary.source} on {ref.key}")
+            _write_depth(ref.side_file(self.summary.suffix), d)
+        except Exception as e:
+            self.fail(ref, e)
+            return
+        self.summary.done += 1
+        self.tick()
+
+    def one_by_one(self, loaded: Sequence[_Loaded]) -> None:
+        """Estimate and write each loaded frame with its own call, until the run stops."""
+        for ref, rgb, intr in loaded:
+            try:
+                depth = self.source(ref, rgb, intr)
+            except Exception as e:
+                self.fail(ref, e)
+            else:
+                self.finish(ref, rgb, depth)
+            if self.summary.stopped:
+                return
+
+    def load(self, batch: Sequence[FrameRef]) -> list[_Loaded]:
+        """The frames of ``batch`` that can be read, with their image and camera; the others count as failed."""
+        loaded = []
+        for ref in batch:
+            try:
+                loaded.append((ref, ref.read_color(), ref.read_intrinsics()))
+            except Exception as e:
+                self.fail(ref, e)
+        return loaded
+
+    def estimate_batch(self, loaded: Sequence[_Loaded]) -> Sequence[Any]:
+        """The depths of the loaded frames from one ``estimate_batch`` call (raises if it fails or miscounts)."""
+        refs, images, intrs = (list(v) for v in zip(*loaded, strict=True))
+        depths = self.est_batch(images, intrs) if self.est_batch is not None else self.src_batch(refs, images, intrs)
+        if len(depths) != len(images):
+            raise ValueError(f"estimate_batch returned {len(depths)} depth maps for {len(images)} images")
+        return depths
+
+    def process(self, batch: Sequence[FrameRef]) -> None:
+        """Load, estimate and write ``batch``: in one batched call where the backend has one, frame by frame where
+        it has not or where that call raises (so that a bad image fails alone)."""
+        loaded = self.load(batch)
+        if not self.batched or len(loaded) < 2:
+            self.one_by_one(loaded)
+            return
+        try:
+            depths = self.estimate_batch(loaded)
+        except Exception:
+            self.one_by_one(loaded)  # isolate the frame that fails
+            return
+        for (ref, rgb, _), depth in zip(loaded, depths, strict=True):
+            self.finish(ref, rgb, depth)
+
+    def run(self, frames: Sequence[FrameRef], overwrite: bool, verify: Verify) -> None:
+        """Process ``frames`` in batches, skipping those whose file is complete (unless ``overwrite``)."""
+        s = self.summary
+        size = s.batch_size if self.batched else 1
+        pending: list[FrameRef] = []
+        for ref in frames:
+            if s.stopped:
+                break
+            if not overwrite and output_complete(ref.side_file(s.suffix), verify):
+                s.skipped += 1
+                self.tick()
+                continue
+            pending.append(ref)
+            if len(pending) >= size:
+                self.process(pending)
+                pending = []
+        if pending and not s.stopped:
+            self.process(pending)
 
 
 def precompute_depth(
@@ -291,98 +436,10 @@ def precompute_depth(
         on_progress: called with the number of frames finished (done, skipped or failed).
         estimator: the backend name for the summary (default: the source's name).
     """
-    suffix = DepthFile(suffix).suffix  # validates it, drops a leading '_'
-    if batch_size < 1:
-        raise ValueError(f"batch_size: expected a positive integer, got {batch_size}")
-    if max_failures is not None and max_failures < 0:
-        raise ValueError(f"max_failures: expected a non-negative integer or None, got {max_failures}")
-    src_name = str(getattr(source, "name", type(source).__name__))
-    est, meta = _estimator_info(source)
-    s = PrecomputeSummary(
-        estimator=estimator or src_name,
-        source=src_name,
-        simulated=bool(meta.get("simulated", False)),
-        metadata=_json_safe(meta),
-        suffix=suffix,
-        batch_size=batch_size,
-        frames=len(frames),
-    )
-    est_batch = getattr(est, "estimate_batch", None) if est is not None else None
-    src_batch = getattr(source, "estimate_batch", None)
-    batched = batch_size > 1 and (est_batch is not None or src_batch is not None)
-
-    def tick() -> None:
-        if on_progress is not None:
-            on_progress(1)
-
-    def fail(ref: FrameRef, e: Exception) -> None:
-        s.failed += 1
-        if len(s.failures) < _KEEP_FAILURES:
-            s.failures.append((ref.key, f"{type(e).__name__}: {e}"))
-        if max_failures is not None and s.failed > max_failures and not s.stopped:
-            s.stopped = f"more than {max_failures} frames failed"
-        tick()
-
-    def finish(ref: FrameRef, rgb: np.ndarray, depth: Any) -> None:
-        try:
-            d = check_depth_output(depth, rgb.shape, f"{src_name} on {ref.key}")
-            _write_depth(ref.side_file(suffix), d)
-        except Exception as e:
-            fail(ref, e)
-            return
-        s.done += 1
-        tick()
-
-    def single(ref: FrameRef, rgb: np.ndarray, intr: Any) -> None:
-        try:
-            depth = source(ref, rgb, intr)
-        except Exception as e:
-            fail(ref, e)
-            return
-        finish(ref, rgb, depth)
-
-    def run(batch: list[FrameRef]) -> None:
-        loaded = []
-        for ref in batch:
-            try:
-                loaded.append((ref, ref.read_color(), ref.read_intrinsics()))
-            except Exception as e:
-                fail(ref, e)
-        if not batched or len(loaded) < 2:
-            for item in loaded:
-                single(*item)
-                if s.stopped:
-                    return
-            return
-        refs, images, intrs = (list(v) for v in zip(*loaded, strict=True))
-        try:
-            depths = est_batch(images, intrs) if est_batch is not None else src_batch(refs, images, intrs)
-            if len(depths) != len(images):
-                raise ValueError(f"estimate_batch returned {len(depths)} depth maps for {len(images)} images")
-        except Exception:
-            for item in loaded:  # isolate the frame that fails
-                single(*item)
-                if s.stopped:
-                    return
-            return
-        for item, depth in zip(loaded, depths, strict=True):
-            finish(item[0], item[1], depth)
-
+    suffix = _checked_suffix(suffix, batch_size, max_failures)
+    s = _new_summary(source, suffix, batch_size, len(frames), estimator)
     t0 = time.perf_counter()
-    pending: list[FrameRef] = []
-    for ref in frames:
-        if s.stopped:
-            break
-        if not overwrite and output_complete(ref.side_file(suffix), verify):
-            s.skipped += 1
-            tick()
-            continue
-        pending.append(ref)
-        if len(pending) >= (batch_size if batched else 1):
-            run(pending)
-            pending = []
-    if pending and not s.stopped:
-        run(pending)
+    _Run(source, s, max_failures, on_progress).run(frames, overwrite, verify)
     s.seconds = time.perf_counter() - t0
     s.images_per_second = s.done / s.seconds if s.seconds > 0 else 0.0
     return s
@@ -393,6 +450,35 @@ def default_summary_path(root: str | os.PathLike[str], suffix: str, shard: tuple
     stem = DepthFile(suffix).suffix[: -len(".npy")]
     tail = "" if shard[1] == 1 else f".shard-{shard[0]}-of-{shard[1]}"
     return Path(root) / f"{stem}_precompute{tail}.json"
+
+
+def _resolve_shard(shard: tuple[int, int] | str | None) -> tuple[int, int]:
+    """``shard`` as a checked ``(i, n)``: given, parsed from ``'i/n'``, or from ``RANK``/``WORLD_SIZE`` (else all)."""
+    if isinstance(shard, str):
+        shard = parse_shard(shard)
+    if shard is None:
+        shard = env_shard() or (0, 1)
+    return parse_shard(f"{shard[0]}/{shard[1]}")
+
+
+def _record(
+    s: PrecomputeSummary,
+    data: NocsRoot,
+    pairs: Sequence[tuple[str, str]],
+    shard: tuple[int, int],
+    options: Mapping[str, Any],
+    summary_path: str | os.PathLike[str] | Literal[False] | None,
+) -> None:
+    """Complete ``s`` with the run's root, splits, shard and options, and write it as JSON to ``summary_path``
+    (default :func:`default_summary_path`; False: nowhere)."""
+    s.root = str(data.path)
+    s.splits = [f"{d}/{sp}" for d, sp in pairs]
+    s.shard = f"{shard[0]}/{shard[1]}"
+    s.options = _json_safe(options)
+    if summary_path is not False:
+        path = Path(summary_path) if summary_path is not None else default_summary_path(data.path, s.suffix, shard)
+        s.summary_file = str(path)
+        atomic_write_text(path, json.dumps(s.to_dict(), indent=2) + "\n")
 
 
 def precompute(
@@ -429,11 +515,7 @@ def precompute(
 
     data = NocsRoot.resolve(root)  # once: the split listing and the frame readers are handed the resolved root
     backend("depth", estimator)  # an unknown name fails before the frames are listed
-    if isinstance(shard, str):
-        shard = parse_shard(shard)
-    if shard is None:
-        shard = env_shard() or (0, 1)
-    i, n = parse_shard(f"{shard[0]}/{shard[1]}")
+    i, n = _resolve_shard(shard)
     suffix = DepthFile(suffix if suffix is not None else default_suffix(estimator)).suffix
     pairs = [parse_split(x) for x in splits] if splits is not None else data.splits()
     frames = split_frames(data, pairs)[i::n]
@@ -452,12 +534,5 @@ def precompute(
         on_progress=on_progress,
         estimator=estimator,
     )
-    s.root = str(data.path)
-    s.splits = [f"{d}/{sp}" for d, sp in pairs]
-    s.shard = f"{i}/{n}"
-    s.options = _json_safe(options)
-    if summary_path is not False:
-        path = Path(summary_path) if summary_path is not None else default_summary_path(data.path, suffix, (i, n))
-        s.summary_file = str(path)
-        atomic_write_text(path, json.dumps(s.to_dict(), indent=2) + "\n")
+    _record(s, data, pairs, (i, n), options, summary_path)
     return s
