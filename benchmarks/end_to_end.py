@@ -116,6 +116,8 @@ for line in sys.stdin:
         res = pipe(rgb, intr)
         wall = time.perf_counter() - t0
         peak[0] = max(peak[0], status("VmHWM"))
+        # a MonoDiff9DPipelineOutput; a --baseline-src tree older than it returns the PoseOutput itself
+        res = res.poses[0] if hasattr(res, "poses") else res
         print(json.dumps({"wall": wall, "objects": len(res.objects)}), flush=True)
     elif cmd == "peak":
         print(json.dumps({"peak": peak[0]}), flush=True)

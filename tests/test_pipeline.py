@@ -20,7 +20,14 @@ from monodiff9d.geometry.rotations import project_to_so3
 from monodiff9d.model.config import RGB_BACKBONES
 from monodiff9d.model.weights import read_checkpoint, save_checkpoint
 from monodiff9d.perception.base import Instance
-from monodiff9d.pipeline import MonoDiff9DPipeline, ObjectPredictions, as_intrinsics, frame_results
+from monodiff9d.pipeline import (
+    MonoDiff9DPipeline,
+    MonoDiff9DPipelineOutput,
+    ObjectPredictions,
+    PoseOutput,
+    as_intrinsics,
+    frame_results,
+)
 
 
 @pytest.fixture(scope="module")
@@ -64,8 +71,8 @@ def test_a_saved_network_of_every_rgb_backbone_loads_and_poses_as_it_was(backbon
     assert not any(t.is_meta for t in (*loaded.model.parameters(), *loaded.model.buffers()))
     rgb, depth = frame.read_color(), frame.read_sensor_depth()
     masks = instances(GroundTruthMasks()(frame, rgb))[:2]
-    out = loaded(rgb, REAL275, masks=masks, depth=depth)
-    ref = MonoDiff9DPipeline(net, diffusion_preset("x0"))(rgb, REAL275, masks=masks, depth=depth)
+    (out,) = loaded(rgb, REAL275, masks=masks, depth=depth).poses
+    (ref,) = MonoDiff9DPipeline(net, diffusion_preset("x0"))(rgb, REAL275, masks=masks, depth=depth).poses
     assert len(out.objects) == len(ref.objects) == 2
     np.testing.assert_array_equal(np.stack([o.srt for o in out.objects]), np.stack([o.srt for o in ref.objects]))
 
@@ -74,7 +81,7 @@ def test_real_frame_poses_with_sensor_depth_and_mrcnn_masks(weights, frame):
     rgb, depth = frame.read_color(), frame.read_sensor_depth()
     dets = MrcnnMasks()(frame, rgb)
     pipe = MonoDiff9DPipeline.from_pretrained(weights)
-    out = pipe(frame.color_path, REAL275, masks=instances(dets), depth=depth)
+    (out,) = pipe(frame.color_path, REAL275, masks=instances(dets), depth=depth).poses
     assert out.num_detections == len(dets) > 0
     assert len(out.objects) + sum(1 for j, _ in out.skipped if j >= 0) == len(dets)
     for o in out.objects:
@@ -87,9 +94,10 @@ def test_real_frame_poses_with_sensor_depth_and_mrcnn_masks(weights, frame):
     d = out.to_dict()
     assert d["intrinsics"]["fx"] == REAL275.fx and len(d["objects"]) == len(out.objects)
     # Reproducible: the same call gives the same poses; another seed other ones.
-    again = pipe(rgb, REAL275, masks=instances(dets), depth=depth)
+    (again,) = pipe(rgb, REAL275, masks=instances(dets), depth=depth).poses
     np.testing.assert_array_equal(again.objects[0].translation, out.objects[0].translation)
-    other = pipe(rgb, REAL275, masks=instances(dets), depth=depth, generator=torch.Generator().manual_seed(1))
+    gen = torch.Generator().manual_seed(1)
+    (other,) = pipe(rgb, REAL275, masks=instances(dets), depth=depth, generator=gen).poses
     assert not np.array_equal(other.objects[0].rotation, out.objects[0].rotation)
 
 
@@ -101,9 +109,9 @@ def test_images_and_evaluation_share_one_inference_path(weights, frame):
     (res,) = pipe.predict_frames(loader, torch.Generator().manual_seed(0))
 
     rgb = frame.read_color()
-    out = pipe(
+    (out,) = pipe(
         Image.fromarray(rgb), REAL275, masks=instances(GroundTruthMasks()(frame, rgb)), depth=frame.read_sensor_depth()
-    )
+    ).poses
     assert len(out.objects) == len(res.pred_class_ids) > 0
     np.testing.assert_array_equal(np.stack([o.srt for o in out.objects]), res.pred_RTs)
     np.testing.assert_array_equal([o.category for o in out.objects], res.pred_class_ids)
@@ -113,11 +121,11 @@ def test_hypotheses_give_a_spread_and_steps_are_honoured(weights, frame):
     rgb, depth = frame.read_color(), frame.read_sensor_depth()
     masks = instances(GroundTruthMasks()(frame, rgb))[:2]
     pipe = MonoDiff9DPipeline.from_pretrained(weights)
-    out = pipe(rgb, REAL275, masks=masks, depth=depth, num_hypotheses=4)
+    (out,) = pipe(rgb, REAL275, masks=masks, depth=depth, num_hypotheses=4).poses
     assert all(o.spread is not None and o.spread.translation_m >= 0 for o in out.objects)
     assert "spread" in out.objects[0].to_dict()
-    one = pipe(rgb, REAL275, masks=masks, depth=depth, num_inference_steps=1)
-    two = pipe(rgb, REAL275, masks=masks, depth=depth, num_inference_steps=2)
+    (one,) = pipe(rgb, REAL275, masks=masks, depth=depth, num_inference_steps=1).poses
+    (two,) = pipe(rgb, REAL275, masks=masks, depth=depth, num_inference_steps=2).poses
     assert not np.array_equal(one.objects[0].translation, two.objects[0].translation)
 
 
@@ -125,10 +133,28 @@ def test_a_list_of_images_is_batched_and_returned_in_order(weights, frame):
     rgb, depth = frame.read_color(), frame.read_sensor_depth()
     masks = instances(GroundTruthMasks()(frame, rgb))
     pipe = MonoDiff9DPipeline.from_pretrained(weights)
-    outs = pipe([rgb, rgb[:, ::-1].copy()], [REAL275, REAL275], masks=[masks, masks[:1]], depth=[depth, depth])
+    outs = pipe([rgb, rgb[:, ::-1].copy()], [REAL275, REAL275], masks=[masks, masks[:1]], depth=[depth, depth]).poses
     assert [o.key for o in outs] == ["image_0", "image_1"]
     assert len(outs[0].objects) == len(masks) and len(outs[1].objects) <= 1
-    assert pipe([rgb], (591.0125, 590.16775, 322.525, 244.11084), masks=[masks], depth=[depth])[0].objects
+    assert pipe([rgb], (591.0125, 590.16775, 322.525, 244.11084), masks=[masks], depth=[depth]).poses[0].objects
+
+
+def test_every_call_returns_one_output_type_with_a_pose_output_per_image(weights, frame):
+    """As a diffusers pipeline: one image, a list or a tuple of images all give a MonoDiff9DPipelineOutput whose
+    ``poses`` has one PoseOutput per image; ``return_dict=False`` gives the tuple ``(poses,)``."""
+    rgb, depth = frame.read_color(), frame.read_sensor_depth()
+    masks = instances(GroundTruthMasks()(frame, rgb))[:2]
+    pipe = MonoDiff9DPipeline.from_pretrained(weights)
+    one = pipe(rgb, REAL275, masks=masks, depth=depth)
+    listed = pipe([rgb], REAL275, masks=[masks], depth=[depth])
+    pair = pipe((rgb, rgb), REAL275, masks=(masks, masks), depth=(depth, depth))
+    for out, n in ((one, 1), (listed, 1), (pair, 2)):
+        assert type(out) is MonoDiff9DPipelineOutput and isinstance(out.poses, list) and len(out.poses) == n
+        assert all(type(p) is PoseOutput and len(p.objects) == 2 for p in out.poses)
+    np.testing.assert_array_equal(one.poses[0].objects[0].srt, listed.poses[0].objects[0].srt)
+    plain = pipe(rgb, REAL275, masks=masks, depth=depth, return_dict=False)
+    assert type(plain) is tuple and len(plain) == 1 and len(plain[0]) == 1
+    assert [o.to_dict() for o in plain[0]] == [o.to_dict() for o in one.to_tuple()[0]]
 
 
 def test_segmenter_and_depth_estimator_objects_are_used(weights, frame):
@@ -145,7 +171,7 @@ def test_segmenter_and_depth_estimator_objects_are_used(weights, frame):
         return depth
 
     pipe = MonoDiff9DPipeline.from_pretrained(weights, segmenter=segmenter, depth=estimator)
-    out = pipe(rgb, REAL275)
+    (out,) = pipe(rgb, REAL275).poses
     assert calls == ["seg", "depth"] and len(out.objects) > 0
     # Per-call inputs override the backends.
     calls.clear()
@@ -157,9 +183,9 @@ def test_regression_twin_goes_through_the_same_path(tmp_path, frame, tiny_net):
     path = tmp_path / "reg.pt"
     save_checkpoint(path, tiny_net(diffusion=False), diffusion=diffusion_preset("x0").to_dict())
     rgb = frame.read_color()
-    out = MonoDiff9DPipeline.from_pretrained(path)(
+    (out,) = MonoDiff9DPipeline.from_pretrained(path)(
         rgb, REAL275, masks=instances(GroundTruthMasks()(frame, rgb)), depth=frame.read_sensor_depth()
-    )
+    ).poses
     assert len(out.objects) > 0 and np.isfinite(out.objects[0].translation).all()
 
 

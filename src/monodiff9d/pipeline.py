@@ -15,8 +15,13 @@ Example::
         depth="synthetic-trained", depth_options={"checkpoint": "weights/depth_net.pt"},
         segmenter="synthetic-trained", segmenter_options={"checkpoint": "weights/segmenter.pt"},
     )
-    out = pipe("frame_color.png", (591.0125, 590.16775, 322.525, 244.11084))
+    K = (591.0125, 590.16775, 322.525, 244.11084)  # fx, fy, cx, cy, pixels
+    out = pipe("frame_color.png", K).poses[0]  # the PoseOutput of the image
     poses = [(obj.name, obj.score, obj.translation, obj.size) for obj in out.objects]  # metres, camera frame
+    first, second = pipe(["a.png", "b.png"], K).poses  # a list of images: one PoseOutput each, in order
+
+A call returns a :class:`MonoDiff9DPipelineOutput` whatever its input, as a diffusers pipeline does (its
+``return_dict=False`` gives the tuple ``(poses,)``): ``poses`` holds one :class:`PoseOutput` per image.
 
 Poses follow the NOCS convention: ``p_cam = R @ (size * p_box) + t`` for the unit box, and
 ``srt[:3, :3] = ||size|| * R``, ``srt[:3, 3] = t`` as in the NOCS results files.
@@ -36,7 +41,7 @@ import torch
 from monodiff9d.data.batch import ObjectBatch
 from monodiff9d.data.categories import category as category_info
 from monodiff9d.data.codecs import read_color
-from monodiff9d.data.loaders import DEFAULT_SAMPLE, FrameBatch, collate_frames, frame_samples
+from monodiff9d.data.loaders import DEFAULT_SAMPLE, FrameBatch, FrameSamples, collate_frames, frame_samples
 from monodiff9d.data.samples import SampleConfig
 from monodiff9d.data.sources import Detection
 from monodiff9d.diffusion.config import DiffusionConfig
@@ -144,7 +149,7 @@ class ObjectPose:
 
 @dataclass(frozen=True, eq=False)
 class PoseOutput:
-    """The poses of one image.
+    """The poses of one image (an entry of :attr:`MonoDiff9DPipelineOutput.poses`).
 
     Attributes:
         objects: one :class:`ObjectPose` per usable detection, in detection order.
@@ -171,6 +176,22 @@ class PoseOutput:
             "skipped": [{"detection": j, "reason": r} for j, r in self.skipped],
             "units": "metres, camera frame (x right, y down, z forward); p_cam = R @ p_obj + t",
         }
+
+
+@dataclass(frozen=True, eq=False)
+class MonoDiff9DPipelineOutput:
+    """What a :class:`MonoDiff9DPipeline` call returns, whatever its input (as a diffusers pipeline's output).
+
+    Attributes:
+        poses: one :class:`PoseOutput` per input image, in input order: a list of one for a single image
+            (``pipe(rgb, K).poses[0].objects``), of ``len(images)`` for a list or tuple of images.
+    """
+
+    poses: list[PoseOutput]
+
+    def to_tuple(self) -> tuple[list[PoseOutput]]:
+        """``(poses,)``, what a call with ``return_dict=False`` returns."""
+        return (self.poses,)
 
 
 @dataclass(frozen=True, eq=False)
@@ -487,67 +508,93 @@ class MonoDiff9DPipeline:
         num_inference_steps: int | None = None,
         num_hypotheses: int | None = None,
         generator: torch.Generator | None = None,
-    ) -> PoseOutput | list[PoseOutput]:
-        """The 9D pose of every object in one image (returns a :class:`PoseOutput`) or a list of images (a list).
+        return_dict: bool = True,
+    ) -> MonoDiff9DPipelineOutput | tuple[list[PoseOutput]]:
+        """The 9D pose of every object in one image or in a list of images (all objects in one network batch).
 
         Args:
-            image: (H, W, 3) uint8 RGB array, PIL image or path; or a list of them (batched together).
-            intrinsics: :class:`Intrinsics`, ``(fx, fy, cx, cy)`` or a (3, 3) matrix, pixels; one for all images
-                or one per image.
-            masks: the objects, overriding the segmenter: a list of :class:`Instance` (per image for a list).
-            depth: (H, W) metres, overriding the depth estimator (an RGB-D camera's depth; 0 = no depth).
+            image: (H, W, 3) uint8 RGB array, PIL image or path; or a list (or tuple) of them.
+            intrinsics: :class:`Intrinsics`, ``(fx, fy, cx, cy)`` or a (3, 3) matrix, pixels; for a list of images
+                one for all or a list with one per image.
+            masks: the objects, overriding the segmenter: a list of :class:`Instance`; for a list of images a list
+                of such lists, one per image.
+            depth: (H, W) metres, overriding the depth estimator (an RGB-D camera's depth; 0 = no depth); for a list
+                of images a list with one per image.
             num_inference_steps, num_hypotheses, generator: see :meth:`predict_objects`.
+            return_dict: False returns the tuple ``(poses,)`` instead (diffusers' ``return_dict``).
+
+        Returns:
+            A :class:`MonoDiff9DPipelineOutput` whose ``poses`` holds one :class:`PoseOutput` per image, in input
+            order; a single image (not in a list) gives a list of one: ``pipe(rgb, K).poses[0]``.
         """
         single = not isinstance(image, list | tuple)
         images = [image] if single else list(image)
-        n = len(images)
-
-        def per_image(value: Any, name: str) -> list[Any]:
-            if value is None:
-                return [None] * n
-            if single:
-                return [value]
-            if not isinstance(value, list | tuple) or len(value) != n:
-                raise ValueError(f"{name}: expected a list with one entry per image ({n}), got {type(value).__name__}")
-            return list(value)
-
-        def one_camera(c: Any) -> bool:
-            return isinstance(c, Intrinsics) or np.shape(c) in ((4,), (3, 3))
-
-        per_camera = not single and isinstance(intrinsics, list | tuple) and all(one_camera(c) for c in intrinsics)
-        if per_camera and len(intrinsics) != n:
-            raise ValueError(f"intrinsics: {len(intrinsics)} cameras for {n} images")
-        intr_in = list(intrinsics) if per_camera else [intrinsics] * n
-        masks_in = per_image(masks, "masks")
-        depth_in = per_image(depth, "depth")
-
-        items = []
-        for i, img in enumerate(images):
-            key = str(img) if isinstance(img, str | os.PathLike) else f"image_{i}"
-            rgb = as_rgb(img, f"image {key}")
-            intr = as_intrinsics(intr_in[i], rgb.shape[:2], f"intrinsics of {key}")
-            if masks_in[i] is not None:
-                dets = _detections(masks_in[i], rgb.shape[:2], f"masks of {key}")
-            elif self.segmenter is not None:
-                dets = _detections(self.segmenter(rgb), rgb.shape[:2], f"segmenter output for {key}")
-            else:
-                raise ValueError("masks: none given and the pipeline has no segmenter (pass segmenter= or masks=)")
-            dets = [d for d in dets if d.score >= self.min_score]
-            d_map = None
-            if dets:
-                if depth_in[i] is not None:
-                    d_map = check_depth_output(depth_in[i], rgb.shape, f"depth of {key}")
-                elif self.depth is not None:
-                    d_map = check_depth_output(self.depth(rgb, intr), rgb.shape, getattr(self.depth, "name", "depth"))
-                else:
-                    raise ValueError("depth: none given and the pipeline has no depth estimator (pass depth=)")
-            items.append(frame_samples(key, rgb, intr, dets, d_map, self.sample, self.point_seed, i))
+        cams, masks_in, depth_in = _per_image_inputs(len(images), single, intrinsics, masks, depth)
+        items = [self._frame_sample(i, img, cams[i], masks_in[i], depth_in[i]) for i, img in enumerate(images)]
         batch = collate_frames(items)
         pred = self.predict_objects(
             batch.objects, generator, num_inference_steps=num_inference_steps, num_hypotheses=num_hypotheses
         )
-        outputs = _pose_outputs(batch, pred)
-        return outputs[0] if single else outputs
+        poses = _pose_outputs(batch, pred)
+        return MonoDiff9DPipelineOutput(poses) if return_dict else (poses,)
+
+    def _frame_sample(
+        self, i: int, image: ImageLike, intrinsics: IntrinsicsLike, masks: Sequence[Instance] | None, depth: Any
+    ) -> FrameSamples:
+        """Image ``i`` of a call as :func:`~monodiff9d.data.loaders.frame_samples`' per-object samples: its
+        detections (the given masks or the segmenter's, at least ``min_score``) and, when it has any, its depth
+        (given or estimated), metres."""
+        key = str(image) if isinstance(image, str | os.PathLike) else f"image_{i}"
+        rgb = as_rgb(image, f"image {key}")
+        intr = as_intrinsics(intrinsics, rgb.shape[:2], f"intrinsics of {key}")
+        if masks is not None:
+            dets = _detections(masks, rgb.shape[:2], f"masks of {key}")
+        elif self.segmenter is not None:
+            dets = _detections(self.segmenter(rgb), rgb.shape[:2], f"segmenter output for {key}")
+        else:
+            raise ValueError("masks: none given and the pipeline has no segmenter (pass segmenter= or masks=)")
+        dets = [d for d in dets if d.score >= self.min_score]
+        d_map = self._depth_map(rgb, intr, depth, key) if dets else None
+        return frame_samples(key, rgb, intr, dets, d_map, self.sample, self.point_seed, i)
+
+    def _depth_map(self, rgb: np.ndarray, intrinsics: Intrinsics, depth: Any, key: str) -> np.ndarray:
+        """The ``(H, W)`` float32 depth, metres, of image ``key``: ``depth`` when given, else the estimator's."""
+        if depth is not None:
+            return check_depth_output(depth, rgb.shape, f"depth of {key}")
+        if self.depth is None:
+            raise ValueError("depth: none given and the pipeline has no depth estimator (pass depth=)")
+        return check_depth_output(self.depth(rgb, intrinsics), rgb.shape, getattr(self.depth, "name", "depth"))
+
+
+def _per_image_inputs(
+    n: int, single: bool, intrinsics: Any, masks: Any, depth: Any
+) -> tuple[list[Any], list[Any], list[Any]]:
+    """The camera, masks and depth of each of the ``n`` images of a call (None where not given).
+
+    A camera is shared by every image unless a list of cameras is given; masks and depth of a list of images must
+    be lists with one entry per image.
+
+    Raises:
+        ValueError: a list of the wrong length.
+    """
+
+    def per_image(value: Any, name: str) -> list[Any]:
+        if value is None:
+            return [None] * n
+        if single:
+            return [value]
+        if not isinstance(value, list | tuple) or len(value) != n:
+            raise ValueError(f"{name}: expected a list with one entry per image ({n}), got {type(value).__name__}")
+        return list(value)
+
+    def one_camera(c: Any) -> bool:
+        return isinstance(c, Intrinsics) or np.shape(c) in ((4,), (3, 3))
+
+    per_camera = not single and isinstance(intrinsics, list | tuple) and all(one_camera(c) for c in intrinsics)
+    if per_camera and len(intrinsics) != n:
+        raise ValueError(f"intrinsics: {len(intrinsics)} cameras for {n} images")
+    cams = list(intrinsics) if per_camera else [intrinsics] * n
+    return cams, per_image(masks, "masks"), per_image(depth, "depth")
 
 
 def _pose_outputs(batch: FrameBatch, pred: ObjectPredictions) -> list[PoseOutput]:

@@ -345,7 +345,7 @@ def run(args: argparse.Namespace) -> int:
             else:
                 d = depth(rgb, cam) if masks else np.zeros(rgb.shape[:2], np.float32)
             gen.manual_seed(args.seed)
-            out = pipe(
+            (out,) = pipe(
                 rgb,
                 cam,
                 masks=masks,
@@ -353,7 +353,7 @@ def run(args: argparse.Namespace) -> int:
                 num_inference_steps=args.steps,
                 num_hypotheses=args.hypotheses,
                 generator=gen,
-            )
+            ).poses
             extra = {
                 "image": str(path),
                 "checkpoint": str(args.checkpoint),
