@@ -94,14 +94,14 @@ def split_frames(root: str, split: str):
 
         category = split.removeprefix("wild6d_")
         return wild6d_frames(root, category), None, "Wild6D", category
-    from monodiff9d.data.nocs import list_path, nocs_frames, split_model_extents
+    from monodiff9d.data.nocs import NocsRoot, split_model_extents
 
     dataset, sub = NOCS_SPLITS[split]
+    data = NocsRoot.resolve(root)  # once, for the frames and the model extents
     # The official layout lists the frames (<dataset>/<split>_list.txt, as SPD writes it); without a list the
     # frames on disk are taken, in sorted order.
-    listed = list_path(Path(root), dataset, sub).is_file()
-    frames = nocs_frames(root, dataset, sub, discover=not listed)
-    return frames, split_model_extents(root, dataset, sub, missing_ok=True), dataset, sub
+    frames = data.frames(dataset, sub, discover=True)
+    return frames, split_model_extents(data, dataset, sub, missing_ok=True), dataset, sub
 
 
 def table1(results: dict) -> str:

@@ -217,9 +217,10 @@ def model_extents(models: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 def split_model_extents(
-    root: str | os.PathLike[str] | None, dataset: str, split: str, *, missing_ok: bool = False
+    root: str | os.PathLike[str] | NocsRoot | None, dataset: str, split: str, *, missing_ok: bool = False
 ) -> dict[str, np.ndarray] | None:
-    """Model extents of a split from its ``obj_models`` pickle (for labels without sizes).
+    """Model extents of a split from its ``obj_models`` pickle (for labels without sizes); ``root`` as in
+    :func:`nocs_frames`.
 
     ``missing_ok``: return None when the split has no model-points file (defined or on disk), for
     callers whose labels may carry their own sizes.
@@ -230,7 +231,7 @@ def split_model_extents(
         if missing_ok:
             return None
         raise ValueError(f"no model-points file is defined for {dataset}/{split}")
-    path = resolve_root(root) / rel
+    path = NocsRoot.resolve(root).path / rel
     if missing_ok and not path.is_file():
         return None
     return model_extents(read_model_points(path))
