@@ -134,30 +134,32 @@ def drawn_from_result(res):
     return out
 
 
-def run(args: argparse.Namespace) -> int:
-    import torch
-
-    from monodiff9d.data.loaders import TestDataset, make_test_loader
-    from monodiff9d.data.subsets import spread_subset
-    from monodiff9d.drawing import draw_poses, save_png
-    from monodiff9d.evaluation.metrics import evaluate
-    from monodiff9d.evaluation.report import markdown_table, write_report
-    from monodiff9d.evaluation.results import save_results_dir
-    from monodiff9d.io import atomic_write_text
-    from monodiff9d.outputs import check_output_dir, staged_output_dir
-    from monodiff9d.perception.selection import depth_for_frames, masks_for_frames, resolve_masks
-    from monodiff9d.pipeline import MonoDiff9DPipeline
-
+def _check_arguments(args: argparse.Namespace) -> None:
+    """Refuse non-positive ``--steps``, ``--hypotheses`` or ``--frames`` and negative ``--gallery`` or ``--workers``."""
     for flag, v in (("--steps", args.steps), ("--hypotheses", args.hypotheses), ("--frames", args.frames)):
         if v is not None and v < 1:
             raise ValueError(f"{flag}: expected a positive integer, got {v}")
     if args.gallery < 0 or args.workers < 0:
         raise ValueError("--gallery and --workers: expected non-negative integers")
-    check_output_dir(args.out, force=args.force)  # refuse before the predictions, not after
+
+
+def _chosen_frames(args: argparse.Namespace):
+    """``(frames, model_extents or None, dataset, split)`` of ``--split``, the frames cut to ``--frames`` (a
+    spread-out subset drawn with ``--seed``)."""
+    from monodiff9d.data.subsets import spread_subset
+
     frames, extents, dataset, sub = split_frames(args.data, args.split)
     if not frames:
         raise ValueError(f"--split {args.split}: no frames under {args.data}")
     frames = [frames[i] for i in spread_subset(len(frames), args.frames, args.seed)]
+    return frames, extents, dataset, sub
+
+
+def _test_loader(args: argparse.Namespace, frames: list, extents, dataset: str, sub: str):
+    """``(loader, masks kind)``: the test frames with the ``--masks`` and ``--depth`` sources, 4 frames a batch."""
+    from monodiff9d.data.loaders import TestDataset, make_test_loader
+    from monodiff9d.perception.selection import depth_for_frames, masks_for_frames, resolve_masks
+
     # The same source choices as training validation (data.depth / data.val_masks), so the names mean the same.
     masks_kind = resolve_masks(args.masks, dataset, sub)
     masks = masks_for_frames(
@@ -171,15 +173,20 @@ def run(args: argparse.Namespace) -> int:
     )
     depth = depth_for_frames(args.depth, dict(args.depth_option), keys=("--depth", "--depth-option"))
     ds = TestDataset(frames, masks, depth, seed=args.seed, model_extents=extents)
-    loader = make_test_loader(ds, frames_per_batch=4, num_workers=args.workers)
-    pipe = MonoDiff9DPipeline.from_pretrained(args.checkpoint, device=args.device)
-    gen = torch.Generator(device=pipe.device).manual_seed(args.seed)
+    return make_test_loader(ds, frames_per_batch=4, num_workers=args.workers), masks_kind
 
+
+def _predict(args: argparse.Namespace, pipe, loader, n_frames: int) -> tuple[list, float]:
+    """``(one ImageResult per frame, seconds)``: the pipeline over ``loader``, seeded by ``--seed``, with a
+    progress bar unless ``--no-progress``."""
+    import torch
+
+    gen = torch.Generator(device=pipe.device).manual_seed(args.seed)
     bar = None
     if not args.no_progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(frames), unit="frame", desc="predict")
+        bar = tqdm(total=n_frames, unit="frame", desc="predict")
 
     def batches():
         for b in loader:
@@ -193,19 +200,15 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if bar is not None:
             bar.close()
-    predict_s = time.perf_counter() - t0
-    variants = [args.iou] + (["legacy"] if args.iou != "legacy" else [])
-    evals = {v: evaluate(results, iou_variant=v) for v in variants}
-    gallery = [int(i) for i in spread_subset(len(frames), min(args.gallery, len(frames)), args.seed)]
-    gallery_names = [f"{results[i].image_id or i}.png" for i in gallery]
+    return results, time.perf_counter() - t0
 
-    skipped = sum(1 for r in results if r.num_pred == 0)
-    dropped = sum(int(r.extra.get("dropped_predictions", 0)) for r in results)
-    n_obj = sum(r.num_pred for r in results)
-    settings = {
+
+def _settings(args: argparse.Namespace, pipe, n_frames: int, results: list, masks_kind: str, seconds: float) -> dict:
+    """``settings.json``: the run's arguments, the sampler's steps and hypotheses, what was predicted, how fast."""
+    return {
         "data": str(args.data),
         "split": args.split,
-        "frames": len(frames),
+        "frames": n_frames,
         "checkpoint": str(args.checkpoint),
         "provenance_steps": pipe.provenance.get("steps"),
         "depth": args.depth,
@@ -216,21 +219,32 @@ def run(args: argparse.Namespace) -> int:
         "seed": args.seed,
         "steps": args.steps or pipe.diffusion.sampling_steps,
         "hypotheses": args.hypotheses or pipe.diffusion.num_hypotheses,
-        "predictions": n_obj,
-        "frames_without_predictions": skipped,
-        "degenerate_predictions_scored_as_misses": dropped,
-        "predict_seconds": round(predict_s, 2),
+        "predictions": sum(r.num_pred for r in results),
+        "frames_without_predictions": sum(1 for r in results if r.num_pred == 0),
+        "degenerate_predictions_scored_as_misses": sum(int(r.extra.get("dropped_predictions", 0)) for r in results),
+        "predict_seconds": round(seconds, 2),
     }
-    main_res = evals[args.iou]
+
+
+def _report_intro(args: argparse.Namespace, dataset: str, sub: str, settings: dict, seconds: float) -> str:
+    """The report's first paragraph: the frames, the sources, the sampler, and what was predicted how fast."""
+    dropped = settings["degenerate_predictions_scored_as_misses"]
+    return (
+        f"{settings['frames']} frames of `{args.data}` ({dataset}/{sub}), masks **{settings['masks']}**, "
+        f"depth **{args.depth}**, {settings['steps']} DDIM step(s), {settings['hypotheses']} hypothesis(es), "
+        f"seed {args.seed}; {settings['predictions']} predictions in {seconds:.1f} s"
+        + (f"; {dropped} degenerate predictions (singular rotation or zero size) scored as misses." if dropped else ".")
+    )
+
+
+def _report(args: argparse.Namespace, intro: str, evals: dict, n_results: int, gallery_names: list[str]) -> str:
+    """``report.md``: the Table-1 layout, the per-class table of ``--iou``, the AP curves and the gallery."""
+    from monodiff9d.evaluation.report import markdown_table
+
     lines = [
         f"# Evaluation: `{args.checkpoint}` on {args.split}",
         "",
-        f"{len(frames)} frames of `{args.data}` ({dataset}/{sub}), masks **{masks_kind}**, depth **{args.depth}**, "
-        f"{settings['steps']} DDIM step(s), {settings['hypotheses']} hypothesis(es), seed {args.seed}; "
-        f"{n_obj} predictions in {predict_s:.1f} s"
-        + (
-            f"; {dropped} degenerate predictions (singular rotation or zero size) scored as misses." if dropped else "."
-        ),
+        intro,
         "",
         "## mAP (× 100), laid out like the paper's Table 1",
         "",
@@ -240,7 +254,7 @@ def run(args: argparse.Namespace) -> int:
         "",
         f"## Per class ({args.iou})",
         "",
-        markdown_table(main_res),
+        markdown_table(evals[args.iou]),
         "## AP curves",
         "",
         "![AP curves](ap_curves.png)",
@@ -249,23 +263,67 @@ def run(args: argparse.Namespace) -> int:
         "",
         *[f"![{g}](gallery/{g})" for g in gallery_names],
         "",
-        f"Results pickles: `results/` ({len(results)} files); all APs: `metrics.json`"
+        f"Results pickles: `results/` ({n_results} files); all APs: `metrics.json`"
         + ("; the legacy IoU report: `iou_legacy/`." if "legacy" in evals and args.iou != "legacy" else "."),
         "",
     ]
+    return "\n".join(lines)
+
+
+def _write_outputs(
+    args: argparse.Namespace,
+    frames: list,
+    results: list,
+    evals: dict,
+    gallery: list[tuple[int, str]],
+    settings: dict,
+    report: str,
+) -> None:
+    """Fill ``--out``: ``results/``, the evaluator's report of ``--iou`` (of another variant in ``iou_<v>/``), the
+    gallery (``(frame index, file name)`` pairs drawn), ``settings.json`` and ``report.md``."""
+    from monodiff9d.drawing import draw_poses, save_png
+    from monodiff9d.evaluation.report import write_report
+    from monodiff9d.evaluation.results import save_results_dir
+    from monodiff9d.io import atomic_write_text
+    from monodiff9d.outputs import staged_output_dir
+
     # The folder holds exactly this run's files: filled beside --out, then put in its place.
     with staged_output_dir(args.out, force=args.force, command="evaluate") as out:
         save_results_dir(out / "results", results)
         for v, res in evals.items():
             write_report(res, out if v == args.iou else out / f"iou_{v}")
         (out / "gallery").mkdir()
-        for i, name in zip(gallery, gallery_names, strict=True):
+        for i, name in gallery:
             ref = frames[i]
             image = draw_poses(ref.read_color(), drawn_from_result(results[i]), ref.read_intrinsics())
             save_png(out / "gallery" / name, image)
         atomic_write_text(out / "settings.json", json.dumps(settings, indent=1))
-        atomic_write_text(out / "report.md", "\n".join(lines))
+        atomic_write_text(out / "report.md", report)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``evaluate``: pose the split's frames, score them under ``--iou`` (and ``legacy``), write ``--out``."""
+    from monodiff9d.data.subsets import spread_subset
+    from monodiff9d.evaluation.metrics import evaluate
+    from monodiff9d.evaluation.report import markdown_table
+    from monodiff9d.outputs import check_output_dir
+    from monodiff9d.pipeline import MonoDiff9DPipeline
+
+    _check_arguments(args)
+    check_output_dir(args.out, force=args.force)  # refuse before the predictions, not after
+    frames, extents, dataset, sub = _chosen_frames(args)
+    loader, masks_kind = _test_loader(args, frames, extents, dataset, sub)
+    pipe = MonoDiff9DPipeline.from_pretrained(args.checkpoint, device=args.device)
+    results, seconds = _predict(args, pipe, loader, len(frames))
+    variants = [args.iou] + (["legacy"] if args.iou != "legacy" else [])
+    evals = {v: evaluate(results, iou_variant=v) for v in variants}
+    gallery = [int(i) for i in spread_subset(len(frames), min(args.gallery, len(frames)), args.seed)]
+    gallery_names = [f"{results[i].image_id or i}.png" for i in gallery]
+    settings = _settings(args, pipe, len(frames), results, masks_kind, seconds)
+    report = _report(args, _report_intro(args, dataset, sub, settings, seconds), evals, len(results), gallery_names)
+    _write_outputs(args, frames, results, evals, list(zip(gallery, gallery_names, strict=True)), settings, report)
     print(table1(evals))
-    print(markdown_table(main_res))
-    print(f"{len(frames)} frames, {n_obj} predictions in {predict_s:.1f} s; report: {Path(args.out) / 'report.md'}")
+    print(markdown_table(evals[args.iou]))
+    n_obj = settings["predictions"]
+    print(f"{len(frames)} frames, {n_obj} predictions in {seconds:.1f} s; report: {Path(args.out) / 'report.md'}")
     return 0
