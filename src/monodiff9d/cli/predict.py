@@ -14,7 +14,9 @@ import glob
 import json
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from monodiff9d.cli._help import command_help, key_value
 from monodiff9d.cli.weights import default_weight
@@ -296,16 +298,8 @@ def build_backends(args: argparse.Namespace, single: bool):
     return depth, seg, depth_desc, seg_desc
 
 
-def run(args: argparse.Namespace) -> int:
-    import numpy as np
-    import torch
-
-    from monodiff9d.data.codecs import read_color
-    from monodiff9d.drawing import draw_poses, save_png, side_view, write_ply
-    from monodiff9d.geometry.camera import backproject
-    from monodiff9d.outputs import check_output_dir, staged_output_dir
-    from monodiff9d.pipeline import MonoDiff9DPipeline, save_pose_json
-
+def _check_arguments(args: argparse.Namespace) -> None:
+    """Refuse non-positive ``--steps`` / ``--hypotheses``, a non-finite ``--min-score``, ``--categories`` alone."""
     for flag, v in (("--steps", args.steps), ("--hypotheses", args.hypotheses)):
         if v is not None and v < 1:
             raise ValueError(f"{flag}: expected a positive integer, got {v}")
@@ -313,79 +307,126 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--min-score: expected a finite number, got {args.min_score}")
     if args.categories and not args.masks:
         raise ValueError("--categories: only with --masks (an instance-id PNG)")
+
+
+@dataclass(frozen=True)
+class _Posed:
+    """One image of a run: its file, ``rgb`` (H, W, 3) uint8, ``camera`` (Intrinsics), ``depth`` (H, W) metres
+    (zeros when no object was found and none was estimated) and ``out``, the pipeline's PoseOutput."""
+
+    path: Path
+    rgb: Any
+    camera: Any
+    depth: Any
+    out: Any
+
+
+def _image_masks(args: argparse.Namespace, seg, path: Path, rgb) -> list:
+    """The instances of the ``(H, W, 3)`` image: ``--masks``, the mask files beside it, or the segmenter's."""
+    if args.masks:
+        return read_masks(args, path, rgb.shape[:2])
+    if hasattr(seg, "read"):  # mask-files: the masks beside the image
+        return seg.read(path, rgb.shape[:2])
+    return seg(rgb)
+
+
+def _pose_image(args: argparse.Namespace, pipe, gen, path: Path, depth, seg) -> _Posed:
+    """Read image ``path``, its camera, masks and depth (``--depth-file`` or the estimator, run only when there
+    are objects) and pose it, the sampling noise seeded with ``--seed`` for every image."""
+    import numpy as np
+
+    from monodiff9d.data.codecs import read_color
+
+    rgb = read_color(path)
+    cam = camera_for(args, rgb.shape[:2], str(path))
+    masks = _image_masks(args, seg, path, rgb)
+    if args.depth_file:
+        d = read_depth_file(args.depth_file, rgb.shape[:2])
+    else:
+        d = depth(rgb, cam) if masks else np.zeros(rgb.shape[:2], np.float32)
+    gen.manual_seed(args.seed)
+    (out,) = pipe(
+        rgb, cam, masks=masks, depth=d, num_inference_steps=args.steps, num_hypotheses=args.hypotheses, generator=gen
+    ).poses
+    return _Posed(path, rgb, cam, d, out)
+
+
+def _write_image_files(args: argparse.Namespace, folder: Path, name: str, posed: _Posed, extra: dict[str, Any]) -> None:
+    """Into ``folder``: ``<name>.json`` (the poses and ``extra``), ``<name>_poses.png``, and with ``--ply`` /
+    ``--side-view`` the depth point cloud with the boxes (``<name>.ply``) / its side view (``<name>_side.png``)."""
+    import numpy as np
+
+    from monodiff9d.drawing import draw_poses, save_png, side_view, write_ply
+    from monodiff9d.geometry.camera import backproject
+    from monodiff9d.pipeline import save_pose_json
+
+    rgb, d, cam, objects = posed.rgb, posed.depth, posed.camera, drawn(posed.out)
+    save_pose_json(folder / f"{name}.json", posed.out, {"image": str(posed.path), **extra})
+    save_png(folder / f"{name}_poses.png", draw_poses(rgb, objects, cam))
+    if not (args.ply or args.side_view):
+        return
+    pts = backproject(d, cam)
+    keep = np.isfinite(pts).all(axis=1) & (pts[:, 2] > 0)
+    pts = pts[keep]
+    if args.ply:
+        valid = (np.isfinite(d) & (d > 0)).reshape(-1)
+        write_ply(folder / f"{name}.ply", pts, rgb.reshape(-1, 3)[valid][keep], objects)
+    if args.side_view:
+        save_png(folder / f"{name}_side.png", side_view(pts, objects))
+
+
+def _image_line(path: Path, out) -> str:
+    """What is printed of an image: its objects (and why detections were skipped), then one line per object."""
+    skipped = [r for j, r in out.skipped if j >= 0]
+    why = f" ({len(skipped)} of {out.num_detections} skipped: {skipped[0]})" if skipped else ""
+    return f"{path}: {len(out.objects)} object(s){why}" + "".join(
+        f"\n  {o.name:7s} score {o.score:.2f}  t = ({o.translation[0]:+.3f}, {o.translation[1]:+.3f}, "
+        f"{o.translation[2]:+.3f}) m  size = ({o.size[0]:.3f}, {o.size[1]:.3f}, {o.size[2]:.3f}) m"
+        for o in out.objects
+    )
+
+
+def _progress_bar(args: argparse.Namespace, n_images: int):
+    """A tqdm bar over the images when there are several (and not ``--no-progress``), else None."""
+    if args.no_progress or n_images <= 1:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=n_images, unit="image")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``predict``: the poses of each image with their drawings into ``--out``; returns 0."""
+    import torch
+
+    from monodiff9d.outputs import check_output_dir, staged_output_dir
+    from monodiff9d.pipeline import MonoDiff9DPipeline
+
+    _check_arguments(args)
     images = find_images(args.inputs)
     check_output_dir(args.out, force=args.force)  # before loading anything
     depth, seg, depth_desc, seg_desc = build_backends(args, single=len(images) == 1)
     pipe = MonoDiff9DPipeline.from_pretrained(args.checkpoint, device=args.device, point_seed=args.seed)
     pipe.min_score = args.min_score
     out_dir = Path(args.out)
-    names = output_names(images)
     gen = torch.Generator(device=pipe.device)
-
-    bar = None
-    if not args.no_progress and len(images) > 1:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(images), unit="image")
+    extra = {"checkpoint": str(args.checkpoint), "depth": depth_desc, "segmenter": seg_desc, "seed": args.seed}
     total = 0
     # The folder holds exactly this run's files: filled beside --out, put in its place at the end (an
     # error or Ctrl-C leaves the earlier output as it was).
-    with staged_output_dir(out_dir, force=args.force, command="predict") as stage, _closing(bar):
-        for path, name in zip(images, names, strict=True):
-            rgb = read_color(path)
-            cam = camera_for(args, rgb.shape[:2], str(path))
-            if args.masks:
-                masks = read_masks(args, path, rgb.shape[:2])
-            elif hasattr(seg, "read"):  # mask-files: the masks beside the image
-                masks = seg.read(path, rgb.shape[:2])
-            else:
-                masks = seg(rgb)
-            if args.depth_file:
-                d = read_depth_file(args.depth_file, rgb.shape[:2])
-            else:
-                d = depth(rgb, cam) if masks else np.zeros(rgb.shape[:2], np.float32)
-            gen.manual_seed(args.seed)
-            (out,) = pipe(
-                rgb,
-                cam,
-                masks=masks,
-                depth=d,
-                num_inference_steps=args.steps,
-                num_hypotheses=args.hypotheses,
-                generator=gen,
-            ).poses
-            extra = {
-                "image": str(path),
-                "checkpoint": str(args.checkpoint),
-                "depth": depth_desc,
-                "segmenter": seg_desc,
-                "seed": args.seed,
-            }
-            save_pose_json(stage / f"{name}.json", out, extra)
-            save_png(stage / f"{name}_poses.png", draw_poses(rgb, drawn(out), cam))
-            if args.ply or args.side_view:
-                pts = backproject(d, cam)
-                keep = np.isfinite(pts).all(axis=1) & (pts[:, 2] > 0)
-                pts = pts[keep]
-                if args.ply:
-                    valid = (np.isfinite(d) & (d > 0)).reshape(-1)
-                    colors = rgb.reshape(-1, 3)[valid][keep]
-                    write_ply(stage / f"{name}.ply", pts, colors, drawn(out))
-                if args.side_view:
-                    save_png(stage / f"{name}_side.png", side_view(pts, drawn(out)))
-            total += len(out.objects)
-            skipped = [r for j, r in out.skipped if j >= 0]
-            why = f" ({len(skipped)} of {out.num_detections} skipped: {skipped[0]})" if skipped else ""
-            line = f"{path}: {len(out.objects)} object(s){why}" + "".join(
-                f"\n  {o.name:7s} score {o.score:.2f}  t = ({o.translation[0]:+.3f}, {o.translation[1]:+.3f}, "
-                f"{o.translation[2]:+.3f}) m  size = ({o.size[0]:.3f}, {o.size[1]:.3f}, {o.size[2]:.3f}) m"
-                for o in out.objects
-            )
+    with (
+        staged_output_dir(out_dir, force=args.force, command="predict") as stage,
+        _closing(_progress_bar(args, len(images))) as bar,
+    ):
+        for path, name in zip(images, output_names(images), strict=True):
+            posed = _pose_image(args, pipe, gen, path, depth, seg)
+            _write_image_files(args, stage, name, posed, extra)
+            total += len(posed.out.objects)
             if bar is not None:
-                bar.write(line)
+                bar.write(_image_line(path, posed.out))
                 bar.update(1)
             else:
-                print(line)
+                print(_image_line(path, posed.out))
     print(f"{len(images)} image(s), {total} object(s); poses and drawings in {out_dir}{os.sep}")
     return 0
 
