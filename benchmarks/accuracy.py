@@ -1,4 +1,4 @@
-"""The paper's accuracy claims tested in our synthetic world (issue 12): depth, diffusion vs regression, the DDIM
+"""The paper's accuracy claims tested in our synthetic world: depth, diffusion vs regression, the DDIM
 sampler's settings, hypotheses and their spread, the Table 4 switches, the RGB backbone; and a one-frame
 sim-to-real check on the REAL275 frame.
 
@@ -54,7 +54,7 @@ REPO = Path(__file__).resolve().parents[1]
 DOCS = REPO / "docs"
 TRAIN = {"scenes": 40, "frames": 5, "seed": 100}
 VAL = {"scenes": 8, "frames": 5, "seed": 101}
-#: evaluator headline keys in the order the issue lists the paper's metrics, and their labels
+#: evaluator headline keys in the order of the paper's metrics, and their labels
 METRICS = ("IoU50", "IoU75", "10cm", "10deg", "10deg10cm", "5deg5cm")
 LABELS = dict(zip(METRICS, ("3D50", "3D75", "10cm", "10°", "10°10cm", "5°5cm"), strict=True))
 #: depth name -> the data.depth value: the sensor, or the precomputed files' suffix

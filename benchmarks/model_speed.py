@@ -251,7 +251,7 @@ def bf16_error_rows(golden: Path) -> list[str]:
     return rows
 
 
-#: issue 12's targets: (preset, batch) -> the speed-up over the baseline tree (today's code when it was filed)
+#: The speed targets: (preset, batch) -> the speed-up over the baseline tree (9b301c1, the code they were set on)
 TARGETS = {("paper", 32): 2.0, ("paper", 1): 2.5, ("compact", 32): 1.3}
 
 
@@ -341,7 +341,7 @@ def main() -> int:
     rule = "|---|---|---|---|---|"
     if base:
         header += " baseline: time per call | objects/s | speed-up (spread) | fastest calls' ratio |"
-        header += " max pose difference | target (issue 12) |"
+        header += " max pose difference | target |"
         rule += "---|---|---|---|---|---|"
     cmd = " ".join(["benchmarks/model_speed.py", *sys.argv[1:]])
     trees = describe(SRC) + (f", baseline: {describe(args.baseline_src)}" if base else "")
@@ -369,7 +369,7 @@ call (the least disturbed by other jobs); max pose difference: between the trees
 the same weights and noise. On a busy machine, `--threads 1 --clock cpu` is the steadier measure: with other jobs on
 the cores, 2-thread OpenMP calls wait at every barrier for a preempted thread (here they ran 5-15x slower than one
 thread while other jobs ran). A baseline tree: `git worktree add --detach DIR COMMIT`, then `--baseline-src DIR/src`;
-the target column holds issue 12's targets, set against 9b301c1 (the code the issue was filed on) as the baseline.
+the target column holds the speed targets, set against 9b301c1 (the code they were set on) as the baseline.
 
 {header}
 {rule}

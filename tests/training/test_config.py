@@ -122,3 +122,22 @@ def test_a_run_without_data_names_the_missing_root(monkeypatch):
     for task, cls in ((DepthTraining, DepthTrainConfig), (SegmenterTraining, SegmenterTrainConfig)):
         with pytest.raises(ValueError, match=r"data_root: no dataset root; set data_root \(or \$MONODIFF9D_DATA\)"):
             task(cls())
+
+
+@pytest.mark.parametrize("command", ["train", "train-depth", "train-segmenter"])
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        ("net.encoder=[", "the value is not valid YAML (while parsing a flow node)"),
+        ('seed=!!python/object/apply:os.system ["echo pwned"]', "could not determine a constructor for the tag"),
+        ("seed", "expected KEY=VALUE"),
+    ],
+)
+def test_a_bad_set_is_one_usage_line(command, value, message, capsys):
+    from monodiff9d.cli.main import main
+
+    with pytest.raises(SystemExit) as e:
+        main([command, "--config", str(SHIPPED[DepthTrainConfig]), "--set", value])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert f"monodiff9d {command}: error: argument --set: " in err and message in err and "Traceback" not in err

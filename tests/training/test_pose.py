@@ -141,8 +141,8 @@ def test_ddp_two_cpu_processes(tiny_synth, tmp_path):
                 json.dump(out, f)
         dist.destroy_process_group()
         # Under load, a rank now and then aborts in the C++ teardown at interpreter exit ("terminate called
-        # without an active exception", SIGABRT) after everything above has completed; not understood yet (an
-        # open issue note). Leave without that teardown so this test checks the training, not torch's exit.
+        # without an active exception", SIGABRT) after everything above has completed; not understood yet.
+        # Leave without that teardown so this test checks the training, not torch's exit.
         import os, sys
         sys.stdout.flush(); sys.stderr.flush()
         os._exit(0)

@@ -41,7 +41,12 @@ def _override(text: str) -> tuple[str, object]:
     if "=" not in text:
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE (e.g. optim.lr_max=1e-3), got {text!r}")
     key, value = text.split("=", 1)
-    o = _Override((key.strip(), yaml.safe_load(value)))
+    try:
+        parsed = yaml.safe_load(value)  # safe: a YAML tag such as !!python/object is refused, never run
+    except yaml.YAMLError as e:
+        first = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise argparse.ArgumentTypeError(f"{text!r}: the value is not valid YAML ({first})") from None
+    o = _Override((key.strip(), parsed))
     o.text = text
     return o
 

@@ -377,6 +377,27 @@ class _Logs:
             self.tb.close()
 
 
+class _Rate:
+    """Training samples a second since the last log row (the time of checkpoints and validations excluded)."""
+
+    def __init__(self) -> None:
+        self.restart()
+
+    def restart(self) -> None:
+        self.t, self.n = time.perf_counter(), 0
+
+    def exclude(self, seconds: float) -> None:
+        self.t += seconds
+
+    def add(self, n: int, now: float) -> float:
+        self.n += n
+        return self.n / max(now - self.t, 1e-9)
+
+
+#: What :meth:`Trainer._next_batch` returns when the loader is done.
+_END = object()
+
+
 # ---------------------------------------------------------------------------------------------------------------
 # The harness
 # ---------------------------------------------------------------------------------------------------------------
@@ -586,61 +607,75 @@ class Trainer:
             TrainingInterrupted: stopped on request (the step, its checkpoint and the signal).
             FloatingPointError: the loss became NaN or infinite (the last checkpoint stays).
         """
-        cfg, task, main = self.cfg, self.task, self.info.is_main
+        main = self.info.is_main
         if main:
             self.out_dir.mkdir(parents=True, exist_ok=True)
         logs: list[StepLog] = []
         board: _Logs | None = None
         try:
-            task.prepare(self.progress if main else None)
+            self.task.prepare(self.progress if main else None)
             board = _Logs(self) if main else None
-            loader_gen = torch.Generator().manual_seed(cfg.seed * 7919 + self.info.rank)
-            batches = iter(task.batches(self.step, loader_gen))
-            t_last, n_last = time.perf_counter(), 0
-            while self.step < cfg.max_steps:
+            loader_gen = torch.Generator().manual_seed(self.cfg.seed * 7919 + self.info.rank)
+            batches = iter(self.task.batches(self.step, loader_gen))
+            rate = _Rate()
+            while self.step < self.cfg.max_steps:
                 t0 = time.perf_counter()
-                try:
-                    batch = next(batches)
-                except StopIteration:
+                batch = self._next_batch(batches, stop)
+                if batch is _END:
                     break
-                except Exception:
-                    # A loader that fails while a stop is under way (a worker that a group signal reached before it
-                    # could ignore it): the last step is complete, so stop there as asked.
-                    if stop is not None and stop.requested and self.step > 0 and not self.info.enabled:
-                        self._interrupt(stop.signum, saved=False)
-                    raise
-                lr = float(self.optimizer.param_groups[0]["lr"])
-                loss, parts = self.train_step(batch)
-                if not math.isfinite(loss):
-                    raise FloatingPointError(f"loss is {loss} at step {self.step}; stopping (lower the learning rate?)")
-                now = time.perf_counter()
-                self.train_seconds += now - t0
-                n_last += task.batch_size(batch) * self.info.world_size
-                log = StepLog(self.step, loss, lr, n_last / max(now - t_last, 1e-9), parts)
-                logs.append(log)
-                row = self._due(cfg.log_every)
-                if board is not None:
-                    board.step(log, row)
-                if row:
-                    t_last, n_last = time.perf_counter(), 0
-                saved = self._due(cfg.ckpt_every)
-                if saved:
-                    self.save()
-                if main and self._due(cfg.val_every):
-                    metrics = self.evaluate()
-                    if metrics is not None and board is not None:
-                        board.validation(self.step, metrics)
-                    t_last = time.perf_counter()  # validation is not training time
-                signum = self._agreed_stop(stop)
-                if signum is not None and self.step < cfg.max_steps:
-                    self._interrupt(signum, saved)
-            if main and self.step >= cfg.max_steps:
+                logs.append(self._logged_step(batch, t0, rate))
+                self._after_step(logs[-1], board, rate, stop)
+            if main and self.step >= self.cfg.max_steps:
                 self.export()
         finally:
             if board is not None:
                 board.close()
             cleanup(self.info)
         return logs
+
+    def _next_batch(self, batches: Iterator[Any], stop: StopRequest | None) -> Any:
+        """The next step's batch (``_END`` when the loader is done)."""
+        try:
+            return next(batches)
+        except StopIteration:
+            return _END
+        except Exception:
+            # A loader that fails while a stop is under way (a worker that a group signal reached before it could
+            # ignore it): the last step is complete, so stop there as asked (one process: no rank to agree with).
+            if stop is not None and stop.requested and self.step > 0 and not self.info.enabled:
+                self._interrupt(stop.signum, saved=False)
+            raise
+
+    def _logged_step(self, batch: Any, t0: float, rate: _Rate) -> StepLog:
+        """One optimisation step (:meth:`train_step`) and its log; a NaN or infinite loss stops the run."""
+        lr = float(self.optimizer.param_groups[0]["lr"])
+        loss, parts = self.train_step(batch)
+        if not math.isfinite(loss):
+            raise FloatingPointError(f"loss is {loss} at step {self.step}; stopping (lower the learning rate?)")
+        now = time.perf_counter()
+        self.train_seconds += now - t0
+        samples_per_s = rate.add(self.task.batch_size(batch) * self.info.world_size, now)
+        return StepLog(self.step, loss, lr, samples_per_s, parts)
+
+    def _after_step(self, log: StepLog, board: _Logs | None, rate: _Rate, stop: StopRequest | None) -> None:
+        """What the end of a step may bring: a log row, a checkpoint, a validation, a stop."""
+        row = self._due(self.cfg.log_every)
+        if board is not None:
+            board.step(log, row)
+        if row:
+            rate.restart()
+        t0 = time.perf_counter()
+        saved = self._due(self.cfg.ckpt_every)
+        if saved:
+            self.save()
+        if self.info.is_main and self._due(self.cfg.val_every):
+            metrics = self.evaluate()
+            if metrics is not None and board is not None:
+                board.validation(self.step, metrics)
+        rate.exclude(time.perf_counter() - t0)  # checkpoints and validation are not training time
+        signum = self._agreed_stop(stop)
+        if signum is not None and self.step < self.cfg.max_steps:
+            self._interrupt(signum, saved)
 
     def _interrupt(self, signum: int, saved: bool) -> None:
         if not saved:

@@ -22,7 +22,7 @@ SMALL = {"scenes": 2, "frames_per_scene": 3, "objects": (3, 6), "seed": 7}
 
 
 def check_frame(scene_dir: Path, frame: str, intr: Intrinsics) -> dict[int, dict[str, float]]:
-    """The frame checks of the issue; returns per instance id the errors for the caller's tolerances.
+    """The frame checks; returns per instance id the errors for the caller's tolerances.
 
     Asserts that the mask ids, the meta lines and the label agree and that each label box is the
     mask's bounding box. Returns per instance: the median and 95th percentile distance (metres)
@@ -71,7 +71,7 @@ def check_frame(scene_dir: Path, frame: str, intr: Intrinsics) -> dict[int, dict
 def test_real_frame_follows_the_same_conventions(real275_dir):
     res = check_frame(real275_dir / "Real" / "test" / "scene_4", "0004", REAL275)
     # Sensor depth against the annotated pose: ~0.5 cm for the bottles, cans and camera, ~2 cm for
-    # the mug and ~4 cm for the laptop (the issue's measurements).
+    # the mug and ~4 cm for the laptop (as measured on this frame).
     limits = {1: 0.01, 3: 0.01, 4: 0.01, 6: 0.03, 5: 0.06}
     for r in res.values():
         assert r["median"] < limits[r["class_id"]], r
