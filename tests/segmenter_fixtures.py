@@ -3,13 +3,12 @@ session) by the segmenter's perception tests and its training tests. Imported in
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 import torch
+
+from synth_child import generate_in_child
 
 #: A small detector: 128 x 96 inputs, small anchors and samplers.
 TINY_NET = {
@@ -21,35 +20,17 @@ TINY_NET = {
 }
 LEARN_STEPS = 40
 
-GENERATE = """
-import json, sys
-from monodiff9d.data.synthetic import SynthConfig, generate
-from monodiff9d.geometry.camera import Intrinsics
-cam = Intrinsics(144.375, 144.375, 79.5, 59.5, 160, 120)  # CAMERA25 / 4
-for cfg in json.loads(sys.argv[2]):
-    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()}
-    generate(sys.argv[1], SynthConfig(intrinsics=cam, **kw))
-"""
-
 
 @pytest.fixture(scope="session")
 def seg_root(tmp_path_factory) -> Path:
     """Generated 160 x 120 scenes; rendered in a child process (Mesa's LLVM and triton, which
     torchvision.ops imports, must not share a process)."""
-    pytest.importorskip("monodiff9d.data.synthetic")
-    out = tmp_path_factory.mktemp("segsynth")
     configs = [
         {"split": "train", "scenes": 4, "frames_per_scene": 2, "objects": [2, 4], "seed": 3},
         {"split": "val", "scenes": 1, "frames_per_scene": 2, "objects": [2, 4], "seed": 4},
     ]
-    proc = subprocess.run(
-        [sys.executable, "-c", GENERATE, str(out), json.dumps(configs)], capture_output=True, text=True, timeout=300
-    )
-    if proc.returncode != 0:
-        if "OpenGL" in proc.stderr or "EGL" in proc.stderr:
-            pytest.skip(f"synthetic generator unavailable: {proc.stderr.strip().splitlines()[-1]}")
-        raise RuntimeError(f"synthetic generator failed:\n{proc.stderr}")
-    return out
+    cam = {"fx": 144.375, "fy": 144.375, "cx": 79.5, "cy": 59.5, "width": 160, "height": 120}  # CAMERA25 / 4
+    return generate_in_child(tmp_path_factory.mktemp("segsynth"), *configs, intrinsics=cam)
 
 
 @pytest.fixture(scope="session")

@@ -4,8 +4,6 @@ Wild6D test set (analytically rendered boxes, written in the release's layout)."
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -14,6 +12,7 @@ from PIL import Image
 
 from monodiff9d.geometry.rotations import random_rotations
 from monodiff9d.io import save_pickle
+from synth_child import generate_in_child
 
 
 @pytest.fixture(scope="session")
@@ -24,28 +23,9 @@ def real_frames(real275_dir):
     return nocs_frames(real275_dir, "Real", "test", discover=True)
 
 
-GENERATE = """
-import json, sys
-from monodiff9d.data.synthetic import SynthConfig, generate
-for cfg in json.loads(sys.argv[2]):
-    generate(sys.argv[1], SynthConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()}))
-"""
-
-
 def generate_scenes(out: Path, *configs: dict) -> None:
-    """Run the project's generator in a child process. Rendering loads Mesa's LLVM into the
-    process; importing triton (torch._dynamo, torchvision.ops) afterwards in the same process
-    crashes it, so the test process itself never renders."""
-    proc = subprocess.run(
-        [sys.executable, "-c", GENERATE, str(out), json.dumps(list(configs))],
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    if proc.returncode != 0:
-        if "OpenGL" in proc.stderr or "EGL" in proc.stderr:
-            pytest.skip(f"synthetic generator unavailable: {proc.stderr.strip().splitlines()[-1]}")
-        raise RuntimeError(f"synthetic generator failed:\n{proc.stderr}")
+    """Run the project's generator in a child process (see tests/synth_child.py)."""
+    generate_in_child(out, *configs)
 
 
 @pytest.fixture(scope="session")

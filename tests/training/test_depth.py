@@ -3,10 +3,7 @@ augmentation, a learning check on generated scenes, and the ``train-depth`` CLI 
 
 from __future__ import annotations
 
-import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +26,7 @@ from monodiff9d.training.depth import (
 )
 from monodiff9d.training.loop import Trainer
 from monodiff9d.training.lr import warmup_cosine
+from synth_child import generate_in_child
 from tiny_models import TINY_DEPTH_SETS
 
 REPO = Path(__file__).resolve().parents[2]
@@ -39,32 +37,15 @@ TINY["decoder_widths"] = (24, 16, 12, 8, 8)
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # see tests/conftest.py
 
 
-GENERATE = """
-import json, sys
-from monodiff9d.data.synthetic import SynthConfig, generate
-for cfg in json.loads(sys.argv[2]):
-    generate(sys.argv[1], SynthConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cfg.items()}))
-"""
-
-
 @pytest.fixture(scope="module")
 def synth(tmp_path_factory) -> Path:
     """A tiny generated set (train 2 scenes x 2 frames, val 1 x 1), rendered in a child process (Mesa's LLVM and
     triton cannot share this one; see tests/data/conftest.py)."""
-    pytest.importorskip("monodiff9d.data.synthetic")
-    out = tmp_path_factory.mktemp("depth_synth")
     configs = [
         {"split": "train", "scenes": 2, "frames_per_scene": 2, "objects": [3, 5], "seed": 21},
         {"split": "val", "scenes": 1, "frames_per_scene": 1, "objects": [2, 3], "seed": 22},
     ]
-    proc = subprocess.run(
-        [sys.executable, "-c", GENERATE, str(out), json.dumps(configs)], capture_output=True, text=True, timeout=300
-    )
-    if proc.returncode != 0:
-        if "OpenGL" in proc.stderr or "EGL" in proc.stderr:
-            pytest.skip(f"synthetic generator unavailable: {proc.stderr.strip().splitlines()[-1]}")
-        raise RuntimeError(f"synthetic generator failed:\n{proc.stderr}")
-    return out
+    return generate_in_child(tmp_path_factory.mktemp("depth_synth"), *configs)
 
 
 # --------------------------------------------------------------------------------------------------------------

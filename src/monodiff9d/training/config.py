@@ -24,8 +24,7 @@ from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
 from monodiff9d.config_check import check_types
-from monodiff9d.data.frames import DATA_ENV, FrameRef
-from monodiff9d.data.nocs import nocs_frames
+from monodiff9d.data.frames import DATA_ENV
 from monodiff9d.io import read_yaml_config
 
 #: Devices a run may name (``None``: CUDA when available, else the CPU).
@@ -178,6 +177,7 @@ class FrameSetConfig(RunConfig):
         val_root: the validation root (None: ``data_root``).
         val_dataset, val_split: the validation frames; either None: no validation.
         val_frames: an evenly spaced subset of the validation frames (None: all).
+        batch_size: images a step (a rank's, under DDP).
     """
 
     data_root: str | None = None
@@ -188,8 +188,11 @@ class FrameSetConfig(RunConfig):
     val_dataset: str | None = "synthetic"
     val_split: str | None = "val"
     val_frames: int | None = 20
+    batch_size: int = 2
 
     def check(self) -> None:
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size: expected a positive integer, got {self.batch_size}")
         for name in ("max_frames", "val_frames"):
             v = getattr(self, name)
             if v is not None and v < 1:
@@ -206,10 +209,3 @@ class FrameSetConfig(RunConfig):
         root = data_root(self.data_root, environ)
         val = data_root(self.val_root, {}) if self.val_root is not None else root
         return self.replace(data_root=root, val_root=val)
-
-
-def dataset_frames(root: str | None, dataset: str, split: str, key: str = "data_root") -> list[FrameRef]:
-    """The frames of ``dataset``/``split`` under ``root``; a null root is an error naming ``key``."""
-    if root is None:
-        raise ValueError(f"{key}: no dataset root; set {key} (or ${DATA_ENV})")
-    return nocs_frames(root, dataset, split)

@@ -36,7 +36,6 @@ from torch import nn
 
 from monodiff9d.data.augment import AugmentConfig, color_jitter
 from monodiff9d.data.frames import FrameRef
-from monodiff9d.data.subsets import evenly_spaced
 from monodiff9d.perception.depth.evaluate import DepthMetrics, evaluate_depth
 from monodiff9d.perception.depth.trained import (
     DEPTH_TRAIN_FORMAT,
@@ -48,8 +47,9 @@ from monodiff9d.perception.depth.trained import (
     net_input_rgb,
     save_depth_weights,
 )
-from monodiff9d.training.config import FrameSetConfig, dataset_frames
-from monodiff9d.training.loop import ProgressFactory, StepBatchSampler, TrainingTask, step_loader
+from monodiff9d.training.config import FrameSetConfig
+from monodiff9d.training.frames import FrameSetTraining
+from monodiff9d.training.loop import ProgressFactory, StepBatchSampler, step_loader
 from monodiff9d.training.lr import warmup_cosine
 
 __all__ = [
@@ -111,8 +111,6 @@ class DepthTrainConfig(FrameSetConfig):
 
     def check(self) -> None:
         super().check()
-        if self.batch_size < 1:
-            raise ValueError(f"batch_size: expected a positive integer, got {self.batch_size}")
         if not 0 < self.lr_min <= self.lr:
             raise ValueError(f"expected 0 < lr_min <= lr, got lr_min={self.lr_min}, lr={self.lr}")
         if self.warmup_steps < 0 or self.encoder_lr_scale < 0 or self.weight_decay < 0:
@@ -276,7 +274,7 @@ def silog_loss(
 # The task
 
 
-class DepthTraining(TrainingTask):
+class DepthTraining(FrameSetTraining):
     """The depth network's part of a run (see the module docstring): ``Trainer(DepthTraining(cfg)).fit()``.
 
     Args:
@@ -302,16 +300,7 @@ class DepthTraining(TrainingTask):
         frames: Sequence[FrameRef] | None = None,
         val_frames: Sequence[FrameRef] | None = None,
     ) -> None:
-        super().__init__(config)
-        cfg = self.config
-        if frames is None:
-            frames = dataset_frames(cfg.data_root, cfg.dataset, cfg.split, "data_root")
-        self.frames = [frames[i] for i in evenly_spaced(len(frames), cfg.max_frames)]
-        if not self.frames:
-            raise ValueError(f"data_root: no {cfg.dataset}/{cfg.split} frames under {cfg.data_root}")
-        if val_frames is None and cfg.has_validation:
-            val_frames = dataset_frames(cfg.val_root, cfg.val_dataset, cfg.val_split, "val_root")
-        self.val_frames = [val_frames[i] for i in evenly_spaced(len(val_frames), cfg.val_frames)] if val_frames else []
+        super().__init__(config, frames, val_frames)
         self.imagenet: str | None = None
         self._data: DepthFrameSet | None = None
 
@@ -404,16 +393,8 @@ class DepthTraining(TrainingTask):
         return {k: getattr(m, k) for k in ("abs_rel", "rmse_m", "object_mae_cm", "scale")}
 
     def provenance(self) -> dict[str, Any]:
-        cfg = self.config
-        return {
-            "data_root": cfg.data_root,
-            "dataset": cfg.dataset,
-            "split": cfg.split,
-            "frames": len(self.frames),
-            "camera": dataclasses.asdict(self.frames[0].read_intrinsics()),
-            "batch_size": cfg.batch_size,
-            "imagenet_init": self.imagenet,
-        }
+        camera = dataclasses.asdict(self.frames[0].read_intrinsics())
+        return {**super().provenance(), "camera": camera, "imagenet_init": self.imagenet}
 
     def extra_state(self) -> dict[str, Any]:
         return {"imagenet_init": self.imagenet}

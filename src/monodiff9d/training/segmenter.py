@@ -34,7 +34,6 @@ from torch import nn
 
 from monodiff9d.data.frames import FrameRef
 from monodiff9d.data.nocs import NocsFrameRef, split_model_extents
-from monodiff9d.data.subsets import evenly_spaced
 from monodiff9d.perception.segment.evaluate import evaluate_segmenter
 from monodiff9d.perception.segment.trained import (
     NUM_CLASSES,
@@ -44,8 +43,9 @@ from monodiff9d.perception.segment.trained import (
     predict_instances,
     save_segmenter_weights,
 )
-from monodiff9d.training.config import FrameSetConfig, dataset_frames
-from monodiff9d.training.loop import StepBatchSampler, TrainingTask, step_loader
+from monodiff9d.training.config import FrameSetConfig
+from monodiff9d.training.frames import FrameSetTraining
+from monodiff9d.training.loop import StepBatchSampler, step_loader
 from monodiff9d.training.lr import segmenter_lr_factor
 
 __all__ = [
@@ -119,9 +119,8 @@ class SegmenterTrainConfig(FrameSetConfig):
 
     def check(self) -> None:
         super().check()
-        for name in ("batch_size", "min_mask_pixels"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name}: expected a positive integer, got {getattr(self, name)!r}")
+        if self.min_mask_pixels < 1:
+            raise ValueError(f"min_mask_pixels: expected a positive integer, got {self.min_mask_pixels!r}")
         if self.num_workers < 0 or self.warmup_steps < 0:
             raise ValueError("num_workers and warmup_steps: expected non-negative integers")
         if not 0.0 <= self.flip_probability <= 1.0:
@@ -286,7 +285,7 @@ class SampleBatches:
 # ---------------------------------------------------------------------------------------------------
 
 
-class SegmenterTraining(TrainingTask):
+class SegmenterTraining(FrameSetTraining):
     """The segmenter's part of a run (see the module docstring): ``Trainer(SegmenterTraining(cfg)).fit()``."""
 
     checkpoint_format: ClassVar[str] = TRAIN_FORMAT
@@ -296,15 +295,15 @@ class SegmenterTraining(TrainingTask):
 
     config: SegmenterTrainConfig
 
-    def __init__(self, config: SegmenterTrainConfig) -> None:
-        super().__init__(config)
+    def __init__(
+        self,
+        config: SegmenterTrainConfig,
+        frames: Sequence[FrameRef] | None = None,
+        val_frames: Sequence[FrameRef] | None = None,
+    ) -> None:
+        super().__init__(config, frames, val_frames)
         cfg = self.config
-        frames = dataset_frames(cfg.data_root, cfg.dataset, cfg.split, "data_root")
-        self.frames = [frames[i] for i in evenly_spaced(len(frames), cfg.max_frames)]
-        if not self.frames:
-            raise ValueError(f"data_root: no {cfg.dataset}/{cfg.split} frames under {cfg.data_root}")
         self.model_extents = split_model_extents(cfg.data_root, cfg.dataset, cfg.split, missing_ok=True)
-        self._val_frames: list[FrameRef] | None = None
         self.model: nn.Module | None = None
 
     def build_network(self, pretrained: bool) -> nn.Module:
@@ -378,17 +377,6 @@ class SegmenterTraining(TrainingTask):
         return loss, {k: float(v.detach()) for k, v in losses.items()}
 
     # --- evaluation and output -----------------------------------------------------------------------------
-    def val_frames(self) -> list[FrameRef]:
-        """The validation frames: ``val_frames`` evenly spaced over the split (all if null), or none."""
-        if self._val_frames is None:
-            c = self.config
-            if c.val_dataset is None or c.val_split is None or c.val_root is None:
-                self._val_frames = []
-            else:
-                frames = dataset_frames(c.val_root, c.val_dataset, c.val_split, "val_root")
-                self._val_frames = [frames[i] for i in evenly_spaced(len(frames), c.val_frames)]
-        return self._val_frames
-
     def evaluate(
         self,
         net: nn.Module,
@@ -398,7 +386,7 @@ class SegmenterTraining(TrainingTask):
         """Mask AP50 (every detection above ``net.box_score_thresh``) and recall50 (detections with score >=
         ``recall_score_threshold``) of ``net`` on ``frames`` (default: the validation frames; None when there are
         none)."""
-        frames = self.val_frames() if frames is None else list(frames)
+        frames = self.val_frames if frames is None else list(frames)
         if not frames:
             return None
         extents = None
@@ -415,15 +403,7 @@ class SegmenterTraining(TrainingTask):
         return {"mask_ap50": result.ap50, "recall50": result.recall50, "frames": result.images}
 
     def provenance(self) -> dict[str, Any]:
-        cfg = self.config
-        return {
-            "data_root": cfg.data_root,
-            "dataset": cfg.dataset,
-            "split": cfg.split,
-            "frames": len(self.frames),
-            "batch_size": cfg.batch_size,
-            "backbone_init": cfg.backbone_init,
-        }
+        return {**super().provenance(), "backbone_init": self.config.backbone_init}
 
     def export(self, net: nn.Module, path: Path, provenance: Mapping[str, Any]) -> Path:
         """``segmenter.pt``: the weights, the net config and the provenance (what the segmenter loads)."""
