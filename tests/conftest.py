@@ -58,3 +58,23 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+@pytest.fixture
+def resolve_root_calls(monkeypatch) -> list:
+    """The roots ``monodiff9d.data.frames.resolve_root`` is called with during the test, counted in every module that
+    imported it by name (a test of how often a dataset root is resolved)."""
+    import sys
+
+    import monodiff9d.data.frames
+
+    original, calls = monodiff9d.data.frames.resolve_root, []
+
+    def counting(root=None):
+        calls.append(root)
+        return original(root)
+
+    for mod in [m for name, m in sys.modules.items() if name.startswith("monodiff9d")]:
+        if getattr(mod, "resolve_root", None) is original:
+            monkeypatch.setattr(mod, "resolve_root", counting)
+    return calls

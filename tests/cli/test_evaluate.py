@@ -113,22 +113,10 @@ def test_predict_on_a_generated_frame(synth_val, tiny_weights, tmp_path, capsys)
     assert drawn.shape == read_color(color).shape and (drawn != read_color(color)).any()
 
 
-def test_a_split_resolves_its_root_once(synth_val, monkeypatch):
+def test_a_split_resolves_its_root_once(synth_val, resolve_root_calls):
     """The frames and the model extents of a split come from one resolved root (resolve_root ran twice)."""
-    import sys
-
-    import monodiff9d.data.frames
     from monodiff9d.cli.evaluate import split_frames
 
-    original, calls = monodiff9d.data.frames.resolve_root, []
-
-    def counting(root=None):
-        calls.append(root)
-        return original(root)
-
-    for mod in [m for name, m in sys.modules.items() if name.startswith("monodiff9d")]:
-        if getattr(mod, "resolve_root", None) is original:
-            monkeypatch.setattr(mod, "resolve_root", counting)
     frames, extents, dataset, sub = split_frames(str(synth_val), "synthetic_val")
     assert len(frames) == 3 and extents and (dataset, sub) == ("synthetic", "val")
-    assert calls == [str(synth_val)]
+    assert resolve_root_calls == [str(synth_val)]

@@ -165,6 +165,25 @@ def test_sigint_stops_train_at_a_step_and_the_resumed_run_equals_the_uninterrupt
     )
 
 
+def test_sigterm_to_the_process_group_stops_train_with_a_checkpoint_despite_its_workers(tiny_synth, tmp_path, capsys):
+    """What SLURM's ``scancel`` (and its time limit) and ``kill -- -PGID`` send: SIGTERM to the whole group, the
+    DataLoader worker included. The worker ignores it; the main process finishes its step, checkpoints it, prints the
+    one line and exits 143 (the worker used to die first, and the run with it, in a DataLoader traceback and with
+    no checkpoint of its last steps); the run resumes from there."""
+    cfg = _pose_yaml(tmp_path, tiny_synth, max_steps=200)
+    out = tmp_path / "slurm"
+    train = ["train", "--config", str(cfg), "--no-progress", "--set", f"out_dir={out}"]
+    stopped = signal_cli(train, out / "train_log.csv", 2, signal.SIGTERM, group=True)
+    assert stopped.returncode == 143, stopped.stderr
+    assert "Traceback" not in stopped.stderr and "DataLoader worker" not in stopped.stderr, stopped.stderr
+    m = stop_line("train", stopped.stderr)
+    step = int(m[2])
+    assert m[1] == "SIGTERM" and Path(m[3]) == out / "checkpoints" / f"step_{step:08d}.pt" and step < 200
+    assert torch.load(out / "checkpoints" / "last.pt", weights_only=True)["step"] == step
+    assert main([*train, "--resume", "--set", f"max_steps={step + 1}"]) == 0
+    assert f"from step {step} to {step + 1}" in capsys.readouterr().out
+
+
 class _StopAt:
     """A progress bar that asks for a stop once the run reaches step ``at`` (as a signal would)."""
 

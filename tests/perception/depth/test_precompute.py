@@ -298,24 +298,12 @@ def test_force_is_the_documented_flag_and_overwrite_a_hidden_alias(capsys):
     assert "--force" in help_text and "--overwrite" not in help_text
 
 
-def test_one_precompute_call_resolves_the_root_once(root, monkeypatch):
+def test_one_precompute_call_resolves_the_root_once(root, resolve_root_calls):
     """The root is resolved (``resolve_root``: the env default, ``~``, the folder check) once per call, and the
     resolved dataset is handed down to the split listing and the frame readers (it was resolved 4 times)."""
-    import monodiff9d.data.frames
-
-    original, calls = monodiff9d.data.frames.resolve_root, []
-
-    def counting(root=None):
-        calls.append(root)
-        return original(root)
-
-    # every module that imported the function by name, so a call from any of them is counted
-    for mod in [m for name, m in sys.modules.items() if name.startswith("monodiff9d")]:
-        if getattr(mod, "resolve_root", None) is original:
-            monkeypatch.setattr(mod, "resolve_root", counting)
     s = precompute(str(root), "simulated-lvm", summary_path=False)
     assert s.done == 4 and s.splits == ["synthetic/train"]
-    assert calls == [str(root)]
-    calls.clear()
+    assert resolve_root_calls == [str(root)]
+    resolve_root_calls.clear()
     assert precompute(root, "simulated-lvm", splits=["synthetic/train"], summary_path=False).skipped == 4
-    assert len(calls) == 1
+    assert len(resolve_root_calls) == 1
