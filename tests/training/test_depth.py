@@ -221,3 +221,35 @@ def test_cli_trains_two_steps_and_resumes_exactly(synth, tmp_path, capsys):
     # resuming with another network is refused
     assert cli_main([*argv, "--set", "max_steps=6", "--set", "net.decoder_widths=[24, 16, 12, 8, 4]", "--resume"]) == 2
     assert "the checkpoint's net config differs" in capsys.readouterr().err
+
+
+def test_a_checkpoint_of_the_earlier_layout_loads_as_weights_but_does_not_resume(synth, tmp_path):
+    """Before the one harness a depth training checkpoint held the network's config under ``config`` and the provenance
+    under ``training`` (format v1): its weights still load; a run refuses to resume from it, saying why."""
+    from monodiff9d.perception.depth.trained import DEPTH_TRAIN_FORMAT_V1, DepthNet, SyntheticTrainedDepth
+
+    cfg = _train_config(synth, tmp_path / "run", max_steps=2)
+    net = DepthNet(cfg.net)
+    old = tmp_path / "old_last.pt"
+    torch.save(
+        {
+            "format": DEPTH_TRAIN_FORMAT_V1,
+            "version": "0.1.0",
+            "step": 2,
+            "model": net.state_dict(),
+            "optimizer": {},
+            "config": cfg.net.to_dict(),
+            "training": {"seed": 0, "steps": 2},
+        },
+        old,
+    )
+    est = SyntheticTrainedDepth(old)
+    assert est.metadata["training"] == {"seed": 0, "steps": 2} and est.config == cfg.net
+    with pytest.raises(
+        ValueError, match=r"old_last\.pt: format 'monodiff9d-depth-train-v1': a checkpoint of an earlier"
+    ):
+        Trainer(DepthTraining(cfg), resume=old)
+    # a checkpoint of this layout loads as weights too, with its provenance
+    Trainer(DepthTraining(cfg)).fit()
+    new = SyntheticTrainedDepth(tmp_path / "run" / "checkpoints" / "last.pt")
+    assert new.metadata["training"]["steps"] == 2 and new.config == cfg.net
