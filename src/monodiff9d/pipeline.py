@@ -44,6 +44,7 @@ from monodiff9d.data.codecs import read_color
 from monodiff9d.data.loaders import DEFAULT_SAMPLE, FrameBatch, FrameSamples, collate_frames, frame_samples
 from monodiff9d.data.samples import SampleConfig
 from monodiff9d.data.sources import Detection
+from monodiff9d.devices import resolve_device
 from monodiff9d.diffusion.config import DiffusionConfig
 from monodiff9d.diffusion.config import preset as diffusion_preset
 from monodiff9d.diffusion.sampling import sample_poses
@@ -364,14 +365,13 @@ class MonoDiff9DPipeline:
         """
         from monodiff9d.model.weights import network_from_checkpoint, read_checkpoint
 
+        device = resolve_device(device, "device")  # before the weights are read: a bad device wastes no load
         ck = read_checkpoint(checkpoint)
         if diffusion is None:
             stored = ck.get("diffusion")
             diffusion = DiffusionConfig.from_dict(stored, f"{checkpoint}: diffusion") if stored else None
             diffusion = diffusion or diffusion_preset("paper")
         model = network_from_checkpoint(ck, checkpoint)
-        if device is None:
-            device = "cuda" if torch.cuda.is_available() else "cpu"
         pipe = cls(model, diffusion, depth=depth, segmenter=segmenter, **kwargs)
         pipe.provenance = dict(ck.get("provenance") or {})
         return pipe.to(device)
@@ -387,10 +387,7 @@ class MonoDiff9DPipeline:
         Raises:
             ValueError: ``device`` is not a device name, or names one this machine does not have.
         """
-        try:
-            dev = torch.device(device)
-        except (RuntimeError, TypeError) as e:
-            raise ValueError(f"device: expected cpu, cuda, cuda:N or mps, got {device!r}") from e
+        dev = resolve_device(device, "device")
         try:
             self.model.to(dev)
         except (RuntimeError, AssertionError) as e:  # torch asserts when it was built without CUDA

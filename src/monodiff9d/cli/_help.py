@@ -6,6 +6,7 @@ Light on purpose (argparse, shutil, textwrap): every subcommand module imports i
 from __future__ import annotations
 
 import argparse
+import re
 import shutil
 import textwrap
 from typing import Any
@@ -24,15 +25,50 @@ def command_help(description: str, *examples: str) -> dict[str, Any]:
     }
 
 
-def key_value(text: str) -> tuple[str, object]:
-    """An argparse ``type`` for ``KEY=VALUE`` backend options: the value is read as JSON when it parses
-    (numbers, true/false, lists), else kept as a string."""
-    import json
+#: A number in exponent form without a decimal point (``1e-3``).
+_EXPONENT = re.compile(r"[-+]?\d+[eE][-+]?\d+")
+
+
+class Assignment(tuple):
+    """``(key, value)`` of one ``KEY=VALUE`` argument; :attr:`text` is the argument as given (for a resume hint)."""
+
+    text: str
+
+
+def assignment(text: str, *, dotted: bool) -> Assignment:
+    """The one parser of ``KEY=VALUE`` arguments (``--set``, ``--depth-option``, ``--masks-option``, ...): the value
+    is YAML (``1.0e-3``, ``true``, ``[1, 2]``, ``null``; anything else a string), read with ``yaml.safe_load``, so a
+    tag such as ``!!python/object`` is refused, never run. ``dotted``: the key may name a nested field
+    (``optim.lr_max``); else it is an option name.
+
+    Raises:
+        argparse.ArgumentTypeError: no ``=``, a key that is not a name, or a value that is not YAML (one usage line).
+    """
+    import yaml
 
     key, sep, value = text.partition("=")
-    if not sep or not key.isidentifier():
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE with KEY an option name, got {text!r}")
+    key = key.strip()
+    parts = key.split(".") if dotted else [key]
+    if not sep or not all(p.isidentifier() for p in parts):
+        example = "optim.lr_max=1.0e-3" if dotted else "checkpoint=weights/depth_net.pt"
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE (e.g. {example}), got {text!r}")
     try:
-        return key, json.loads(value)
-    except ValueError:
-        return key, value
+        parsed = yaml.safe_load(value)
+    except yaml.YAMLError as e:
+        first = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise argparse.ArgumentTypeError(f"{text!r}: the value is not valid YAML ({first})") from None
+    if isinstance(parsed, str) and _EXPONENT.fullmatch(parsed.strip()):
+        parsed = float(parsed)  # 1e-3: YAML 1.1 (PyYAML) reads it as a string, YAML 1.2 and every user as a number
+    out = Assignment((key, parsed))
+    out.text = text
+    return out
+
+
+def key_value(text: str) -> Assignment:
+    """An argparse ``type`` for ``KEY=VALUE`` backend options (:func:`assignment`, the key an option name)."""
+    return assignment(text, dotted=False)
+
+
+def dotted_key_value(text: str) -> Assignment:
+    """An argparse ``type`` for ``--set KEY=VALUE`` config overrides (:func:`assignment`, dotted keys)."""
+    return assignment(text, dotted=True)

@@ -141,6 +141,9 @@ def _check_arguments(args: argparse.Namespace) -> None:
             raise ValueError(f"{flag}: expected a positive integer, got {v}")
     if args.gallery < 0 or args.workers < 0:
         raise ValueError("--gallery and --workers: expected non-negative integers")
+    from monodiff9d.devices import resolve_device
+
+    resolve_device(args.device, "--device")  # before a model is built or the output claimed
 
 
 def _chosen_frames(args: argparse.Namespace):

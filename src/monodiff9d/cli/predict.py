@@ -276,7 +276,7 @@ def build_backends(args: argparse.Namespace, single: bool):
             depth_opts["checkpoint"] = str(default_weight("depth"))
         if name in ("sensor", "precomputed", "simulated-lvm"):
             raise ValueError(f"--depth {name}: reads a dataset's files; for an image use --depth-file")
-        if args.device and "device" not in depth_opts and registry.backend("depth", name).heavy:
+        if args.device and "device" not in depth_opts and registry.backend("depth", name).takes("device"):
             depth_opts["device"] = args.device
         depth = registry.depth_estimator(name, **depth_opts)
         depth_desc = f"{name} {depth_opts}" if depth_opts else name
@@ -291,7 +291,7 @@ def build_backends(args: argparse.Namespace, single: bool):
         elif name in ("ground-truth", "nocs-results", "segmentation-results"):
             raise ValueError(f"--segmenter {name}: reads a dataset's files; for an image use --masks F")
         else:
-            if args.device and "device" not in seg_opts and registry.backend("masks", name).heavy:
+            if args.device and "device" not in seg_opts and registry.backend("masks", name).takes("device"):
                 seg_opts["device"] = args.device
             seg = registry.segmenter(name, **seg_opts)
         seg_desc = f"{name} {seg_opts}" if seg_opts else name
@@ -307,6 +307,9 @@ def _check_arguments(args: argparse.Namespace) -> None:
         raise ValueError(f"--min-score: expected a finite number, got {args.min_score}")
     if args.categories and not args.masks:
         raise ValueError("--categories: only with --masks (an instance-id PNG)")
+    from monodiff9d.devices import resolve_device
+
+    resolve_device(args.device, "--device")  # before a model is built or the output claimed
 
 
 @dataclass(frozen=True)

@@ -26,29 +26,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from monodiff9d.cli._help import command_help
-
-
-class _Override(tuple):
-    """``(key, value)`` of one ``--set KEY=VALUE``; ``.text`` is the argument as given (for the resume hint)."""
-
-    text: str
-
-
-def _override(text: str) -> tuple[str, object]:
-    import yaml
-
-    if "=" not in text:
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE (e.g. optim.lr_max=1e-3), got {text!r}")
-    key, value = text.split("=", 1)
-    try:
-        parsed = yaml.safe_load(value)  # safe: a YAML tag such as !!python/object is refused, never run
-    except yaml.YAMLError as e:
-        first = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise argparse.ArgumentTypeError(f"{text!r}: the value is not valid YAML ({first})") from None
-    o = _Override((key.strip(), parsed))
-    o.text = text
-    return o
+from monodiff9d.cli._help import command_help, dotted_key_value
 
 
 def add_training_arguments(p: argparse.ArgumentParser, config_help: str, example: str) -> None:
@@ -72,7 +50,7 @@ def add_training_arguments(p: argparse.ArgumentParser, config_help: str, example
     p.add_argument(
         "--set",
         dest="overrides",
-        type=_override,
+        type=dotted_key_value,
         action="append",
         default=[],
         metavar="KEY=VALUE",

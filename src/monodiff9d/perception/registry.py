@@ -62,6 +62,10 @@ class Backend:
         module, _, attr = self.factory.partition(":")
         return getattr(importlib.import_module(module), attr)
 
+    def takes(self, option: str) -> bool:
+        """Whether the backend has the option ``option`` (e.g. ``device``: it runs a model somewhere)."""
+        return option in inspect.signature(self.load_factory()).parameters
+
 
 _BACKENDS: tuple[Backend, ...] = (
     Backend(

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,10 +24,8 @@ from typing import Any, ClassVar, TypeVar
 
 from monodiff9d.config_check import check_types
 from monodiff9d.data.frames import DATA_ENV
+from monodiff9d.devices import check_device_name
 from monodiff9d.io import read_yaml_config
-
-#: Devices a run may name (``None``: CUDA when available, else the CPU).
-DEVICE_PATTERN = re.compile(r"(cpu|cuda|mps)(:\d+)?")
 
 C = TypeVar("C", bound="RunConfig")
 
@@ -97,10 +94,7 @@ class RunConfig:
                 raise ValueError(f"{name}: expected a positive integer or null, got {v}")
         if self.seed < 0:
             raise ValueError(f"seed: expected a non-negative integer, got {self.seed}")
-        if self.device is not None and not DEVICE_PATTERN.fullmatch(self.device):
-            raise ValueError(
-                f"device: expected null (CUDA when available), 'cpu', 'cuda', 'cuda:N' or 'mps', got {self.device!r}"
-            )
+        check_device_name(self.device, "device")
         self.check()
 
     def check(self) -> None:

@@ -13,6 +13,8 @@ from dataclasses import dataclass, field
 import torch
 import torch.distributed as dist
 
+from monodiff9d.devices import resolve_device
+
 
 @dataclass(frozen=True)
 class DistInfo:
@@ -30,38 +32,10 @@ class DistInfo:
         return self.world_size > 1
 
 
-def run_device(device: str | None, local_rank: int = 0, world_size: int = 1) -> torch.device:
-    """The device a run (rank ``local_rank`` of ``world_size`` on its node) trains on.
-
-    ``None``: CUDA when available, else the CPU. ``cuda`` is ``cuda:LOCAL_RANK``; ``cuda:N`` is device N in a single
-    process (under torchrun every rank takes its ``LOCAL_RANK``); ``mps`` Apple's GPU.
-
-    Raises:
-        ValueError: the device is not on this machine (``device: ...`` naming it and what is there).
-    """
-    if device is None:
-        device = "cuda" if torch.cuda.is_available() else "cpu"
-    kind, _, index = device.partition(":")
-    if kind == "cuda":
-        if not torch.cuda.is_available():
-            raise ValueError(f"device: {device!r} requested, but this machine has no CUDA device (use 'cpu' or null)")
-        n = int(index) if index and world_size == 1 else local_rank
-        if n >= torch.cuda.device_count():
-            have = torch.cuda.device_count()
-            raise ValueError(f"device: cuda:{n} requested, but this machine has {have} CUDA device(s)")
-        return torch.device(f"cuda:{n}")
-    if kind == "mps":
-        if not torch.backends.mps.is_available():
-            raise ValueError(f"device: {device!r} requested, but MPS is not available here (use 'cpu' or null)")
-        return torch.device("mps")
-    if kind == "cpu" and not index:
-        return torch.device("cpu")
-    raise ValueError(f"device: expected null, 'cpu', 'cuda', 'cuda:N' or 'mps', got {device!r}")
-
-
 def init_distributed(device: str | None = None, backend: str | None = None) -> DistInfo:
     """Join the process group described by the torchrun environment, if any, on the run's device
-    (:func:`run_device`; a device this machine lacks is a ``ValueError`` before anything else happens).
+    (:func:`monodiff9d.devices.resolve_device`; a device this machine lacks is a ``ValueError`` before anything else
+    happens).
 
     Args:
         device: 'cpu', 'cuda', 'cuda:N', 'mps' or None (CUDA when available).
@@ -70,7 +44,7 @@ def init_distributed(device: str | None = None, backend: str | None = None) -> D
     world = int(os.environ.get("WORLD_SIZE", "1"))
     rank = int(os.environ.get("RANK", "0"))
     local = int(os.environ.get("LOCAL_RANK", "0"))
-    dev = run_device(device, local, world)
+    dev = resolve_device(device, "device", local_rank=local, world_size=world)
     if dev.type == "cuda":
         torch.cuda.set_device(dev)
     if world > 1 and not dist.is_initialized():

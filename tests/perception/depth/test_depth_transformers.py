@@ -249,7 +249,7 @@ def test_dtypes_and_devices(dpt_est, folders):
     with pytest.raises(ValueError, match="batch_size should be an integer >= 1"):
         Dinov2DptEstimator("small", model=folders["dpt"], batch_size=0)
     if not torch.cuda.is_available():
-        with pytest.raises(ValueError, match="CUDA is not available"):
+        with pytest.raises(ValueError, match=r"dinov2-dpt: device: 'cuda' requested, but this machine has no CUDA"):
             Dinov2DptEstimator("small", model=folders["dpt"], device="cuda")
 
 

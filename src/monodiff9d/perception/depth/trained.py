@@ -49,6 +49,7 @@ from torch import nn
 
 import monodiff9d
 from monodiff9d.config_check import check_types
+from monodiff9d.devices import resolve_device
 from monodiff9d.geometry.camera import Intrinsics
 from monodiff9d.io import atomic_torch_save, safe_torch_load
 from monodiff9d.model.weights import FORMAT as POSE_FORMAT
@@ -415,6 +416,7 @@ class SyntheticTrainedDepth:
                 "synthetic-trained: checkpoint= is required: a file written by "
                 "`monodiff9d train-depth --config configs/depth.yaml` (<out_dir>/depth_net.pt)"
             )
+        device = resolve_device(device, f"{self.name}: device")  # before the weights are read
         net, ck = load_depth_net(checkpoint, device)
         self._setup(net, ck, str(checkpoint), device, flip_average, batch_size)
 
@@ -440,7 +442,7 @@ class SyntheticTrainedDepth:
             raise ValueError(f"{self.name}: batch_size: expected a positive integer, got {batch_size!r}")
         self.net = net
         self.checkpoint = Path(checkpoint) if checkpoint is not None else None
-        self.device = torch.device(device)
+        self.device = resolve_device(device, f"{self.name}: device")
         self.flip_average = bool(flip_average)
         self.batch_size = batch_size
         self.config: DepthNetConfig = ck["config"]

@@ -39,6 +39,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
+from monodiff9d.devices import resolve_device
 from monodiff9d.geometry.camera import Intrinsics
 from monodiff9d.perception.base import check_depth_output
 from monodiff9d.perception.depth.hub import hub_cache_dir, resolve_model_folder
@@ -88,10 +89,7 @@ def _weights_file(folder: Path, what: str) -> Path:
 def _torch_device_dtype(
     device: str | torch.device, dtype: str | torch.dtype, what: str
 ) -> tuple[torch.device, torch.dtype]:
-    try:
-        dev = torch.device(device)
-    except (RuntimeError, TypeError) as e:
-        raise ValueError(f"{what}: device={device!r} is not a torch device ('cpu', 'cuda', 'cuda:1', ...)") from e
+    dev = resolve_device(device, f"{what}: device")
     if isinstance(dtype, torch.dtype):
         names = {v: k for k, v in _DTYPES.items()}
         if dtype not in names:
@@ -99,8 +97,6 @@ def _torch_device_dtype(
         dtype = names[dtype]
     if dtype not in _DTYPES:
         raise ValueError(f"{what}: dtype={dtype!r}; expected one of {', '.join(_DTYPES)}")
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError(f"{what}: device={device!r} but CUDA is not available on this machine; use device='cpu'")
     if dtype == "float16" and dev.type != "cuda":
         raise ValueError(
             f"{what}: dtype='float16' needs a CUDA device (device={device!r}); on the CPU use 'bfloat16' or 'float32'"

@@ -54,6 +54,7 @@ from torchvision.models.detection import maskrcnn_resnet50_fpn, maskrcnn_resnet5
 from torchvision.ops import batched_nms, nms
 
 from monodiff9d.data.categories import CATEGORIES, category
+from monodiff9d.devices import resolve_device
 from monodiff9d.io import safe_torch_load
 from monodiff9d.perception.base import Instance
 
@@ -399,7 +400,7 @@ class MaskRCNNSegmenter:
         w = _read_weights_file(weights, arch)
         self.classes, self.class_map = _class_map(classes, w.num_classes, w.source)
         self.arch = w.arch
-        self.device = torch.device(device if device is not None else ("cuda" if torch.cuda.is_available() else "cpu"))
+        self.device = resolve_device(device, "maskrcnn: device")
         self.score_threshold = float(score_threshold)
         self.nms_iou = None if nms_iou is None else float(nms_iou)
         self.nms_per_class = bool(nms_per_class)

@@ -36,6 +36,7 @@ from torch import nn
 import monodiff9d
 from monodiff9d.config_check import check_types
 from monodiff9d.data.categories import category
+from monodiff9d.devices import resolve_device
 from monodiff9d.io import atomic_torch_save, safe_torch_load
 from monodiff9d.perception.base import Instance
 
@@ -396,9 +397,7 @@ def predict_instances(
 
 
 def _device(device: str | torch.device | None) -> torch.device:
-    if device is None:
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+    return resolve_device(device, f"{SEGMENTER_NAME}: device")
 
 
 class SyntheticTrainedSegmenter:
