@@ -199,3 +199,43 @@ def test_read_yaml_config_applies_dotted_overrides_and_names_the_file(tmp_path):
     path.write_text("- 1\n- 2\n")
     with pytest.raises(ValueError, match="expected a mapping at the top level, got list"):
         read_yaml_config(path)
+
+
+def test_weights_are_cast_to_float32_and_must_be_finite(tmp_path):
+    import torch
+
+    from monodiff9d.io import float32_state_dict
+
+    state = {
+        "a": torch.ones(2, dtype=torch.float16),
+        "b": torch.full((2,), 0.1, dtype=torch.float64),
+        "c": torch.tensor([3, 4]),
+        "d": torch.ones(1, dtype=torch.bfloat16),
+    }
+    got = float32_state_dict(state, "w.pt")
+    assert [got[k].dtype for k in "abcd"] == [torch.float32, torch.float32, torch.int64, torch.float32]
+    assert torch.equal(got["b"], torch.full((2,), 0.1, dtype=torch.float32)) and got["c"] is state["c"]
+    f32 = torch.zeros(3)
+    assert float32_state_dict({"x": f32}, "w.pt")["x"] is f32  # no copy of what already fits
+    for bad, message in (
+        ({"w": torch.tensor([1.0, float("nan")])}, r"w\.pt: weight 'w' holds 1 non-finite value"),
+        ({"w": torch.tensor([float("inf")], dtype=torch.float16)}, r"w\.pt: weight 'w' holds 1 non-finite"),
+        ({"w": torch.ones(2, dtype=torch.complex64)}, r"w\.pt: weight 'w' is complex"),
+        ({"w": [1.0]}, r"w\.pt: weight 'w' is a list, not a tensor"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            float32_state_dict(bad, "w.pt")
+
+
+def test_a_pose_weights_file_in_half_precision_loads_as_float32(tmp_path, tiny_net):
+    import torch
+
+    from monodiff9d.model.weights import load_checkpoint, save_weights
+
+    net = tiny_net()
+    half = {k: v.half() if v.is_floating_point() else v for k, v in net.state_dict().items()}
+    save_weights(tmp_path / "half.pt", half, net.config)
+    got = load_checkpoint(tmp_path / "half.pt")
+    assert all(p.dtype == torch.float32 for p in got.parameters())
+    for k, v in got.state_dict().items():
+        assert torch.equal(v, half[k].float() if half[k].is_floating_point() else half[k])

@@ -429,3 +429,31 @@ def _load_error(e: Exception) -> str:
     first = next((line.strip() for line in text.splitlines() if line.strip()), "")
     first = first.split(". ")[0]  # torch's first sentence says what broke; the rest is advice
     return f"{type(e).__name__}: {first}" if first else type(e).__name__
+
+
+def float32_state_dict(state: Mapping[str, Any], path: str | os.PathLike[str]) -> dict[str, Any]:
+    """A network's weights as the networks compute: every floating tensor as float32 (a file saved in float16,
+    bfloat16 or float64 is cast, not refused: to float32 is exact from the half types and rounds from float64), and
+    finite (a NaN or infinite weight makes every output NaN, so it is refused here, naming the file and the tensor,
+    rather than failing later in a solver).
+
+    Raises:
+        ValueError: a value that is not a tensor, or a non-finite floating tensor (naming ``path`` and the key).
+    """
+    import torch
+
+    out: dict[str, Any] = {}
+    for key, value in state.items():
+        if not isinstance(value, torch.Tensor):
+            raise ValueError(f"{path}: weight {key!r} is a {type(value).__name__}, not a tensor")
+        if value.is_floating_point() or value.is_complex():
+            if value.is_complex():
+                raise ValueError(f"{path}: weight {key!r} is complex ({value.dtype}); expected real numbers")
+            value = value.to(torch.float32)
+            if not bool(torch.isfinite(value).all()):
+                bad = int((~torch.isfinite(value)).sum())
+                raise ValueError(
+                    f"{path}: weight {key!r} holds {bad} non-finite value(s) (NaN or inf); the file is damaged"
+                )
+        out[key] = value
+    return out

@@ -92,6 +92,16 @@ def inputs(real275_dir, tiny_weights, tmp_path_factory) -> Inputs:
     (root / "foreign").mkdir()
     (root / "foreign" / "thesis.tex").write_text("precious\n")
     (root / "a_file").write_text("x\n")
+    # weights files damaged inside: a NaN weight, a config field this version does not know
+    import torch
+
+    ck = torch.load(tiny_weights, weights_only=True)
+    first = next(iter(ck["model"]))
+    torch.save(
+        {**ck, "model": {**ck["model"], first: torch.full_like(ck["model"][first], float("nan"))}},
+        root / "nan_weights.pt",
+    )
+    torch.save({**ck, "config": {**ck["config"], "bogus_field": 3}}, root / "unknown_field.pt")
     return Inputs(root, color, depth, mrcnn, tiny_weights, root / "res_ok", real275_dir, pwned)
 
 
@@ -346,6 +356,22 @@ CASES = [
     Case("demo-missing-image", lambda i, w: ["demo", "--out", w / "d", "--image", w / "n.png"], _s("n.png")),
     Case("demo-missing-config", lambda i, w: ["demo", "--out", w / "d", "--config", w / "c.yaml"], _s("c.yaml")),
     Case("demo-out-foreign", lambda i, w: ["demo", "--out", i.p("foreign")], _s("not a folder monodiff9d wrote")),
+    # --- weights damaged inside (main) ---------------------------------------------------------------------------
+    Case(
+        "predict-nan-weights",
+        lambda i, w: _predict(i, w, checkpoint=i.p("nan_weights.pt")),
+        _s("nan_weights.pt: weight 'encoder"),
+    ),
+    Case(
+        "predict-unknown-config-field",
+        lambda i, w: _predict(i, w, checkpoint=i.p("unknown_field.pt")),
+        _s("unknown_field.pt: its network config does not fit this version (ModelConfig: unknown field(s) ['bogus"),
+    ),
+    Case(
+        "evaluate-nan-weights",
+        lambda i, w: _eval(i, w, "--masks", "gt", checkpoint=i.p("nan_weights.pt")),
+        _s("nan_weights.pt: weight"),
+    ),
 ]
 
 

@@ -15,7 +15,7 @@ from typing import Any
 import torch
 
 import monodiff9d
-from monodiff9d.io import atomic_torch_save, safe_torch_load
+from monodiff9d.io import atomic_torch_save, float32_state_dict, safe_torch_load
 from monodiff9d.model.config import ModelConfig
 
 FORMAT = "monodiff9d-weights-v1"
@@ -86,7 +86,11 @@ def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
         config = config.get("model", config)
     if diffusion is not None and not isinstance(diffusion, Mapping):
         raise ValueError(f"{path}: field 'diffusion' is not a dict")
-    return {**obj, "config": ModelConfig.from_dict(config), "diffusion": diffusion}
+    try:
+        model_config = ModelConfig.from_dict(config)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{path}: its network config does not fit this version ({e})") from e
+    return {**obj, "config": model_config, "diffusion": diffusion}
 
 
 def network_from_checkpoint(ckpt: Mapping[str, Any], path: str | os.PathLike[str]) -> torch.nn.Module:
@@ -106,7 +110,7 @@ def network_from_checkpoint(ckpt: Mapping[str, Any], path: str | os.PathLike[str
     with torch.device("meta"):
         model = MonoDiff9DNet(ckpt["config"])
     try:
-        model.load_state_dict(ckpt["model"], strict=True, assign=True)
+        model.load_state_dict(float32_state_dict(ckpt["model"], path), strict=True, assign=True)
     except RuntimeError as e:
         raise ValueError(f"{path}: the weights do not fit the network its config describes ({e})") from e
     left = [name for name, t in (*model.named_parameters(), *model.named_buffers()) if t.is_meta]

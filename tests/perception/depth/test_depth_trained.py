@@ -188,3 +188,15 @@ def test_configs_validate_and_the_shipped_recipe_loads(tmp_path):
     bad.write_text("net: {encoder: tiny_cnn}\nbatch_sise: 4\n")
     with pytest.raises(ValueError, match=rf"{bad}: unknown top-level key\(s\) \['batch_sise'\]"):
         DepthTrainConfig.load(bad)
+
+
+def test_damaged_weights_inside_a_valid_file_name_the_file(tmp_path, checkpoint):
+    ck = torch.load(checkpoint, weights_only=True)
+    key = next(k for k, v in ck["model"].items() if v.is_floating_point())
+    nan = {**ck, "model": {**ck["model"], key: torch.full_like(ck["model"][key], float("nan"))}}
+    torch.save(nan, tmp_path / "nan.pt")
+    with pytest.raises(ValueError, match=rf"nan\.pt: weight '{key}' holds \d+ non-finite"):
+        SyntheticTrainedDepth(tmp_path / "nan.pt")
+    half = {**ck, "model": {k: v.half() if v.is_floating_point() else v for k, v in ck["model"].items()}}
+    torch.save(half, tmp_path / "half.pt")
+    assert SyntheticTrainedDepth(tmp_path / "half.pt").net.head.weight.dtype == torch.float32

@@ -51,7 +51,7 @@ import monodiff9d
 from monodiff9d.config_check import check_types
 from monodiff9d.devices import resolve_device
 from monodiff9d.geometry.camera import Intrinsics
-from monodiff9d.io import atomic_torch_save, safe_torch_load
+from monodiff9d.io import atomic_torch_save, float32_state_dict, safe_torch_load
 from monodiff9d.model.weights import FORMAT as POSE_FORMAT
 from monodiff9d.model.weights import TRAIN_FORMAT as POSE_TRAIN_FORMAT
 from monodiff9d.perception.base import check_depth_output
@@ -375,7 +375,7 @@ def load_depth_net(path: str | os.PathLike[str], device: str | torch.device = "c
     # built for real (not on the meta device): the non-persistent buffers (input normalisation) must exist
     net = DepthNet(ck["config"])
     try:
-        net.load_state_dict(ck["model"], strict=True)
+        net.load_state_dict(float32_state_dict(ck["model"], path), strict=True)
     except RuntimeError as e:  # missing / unexpected keys, shapes: torch lists them
         raise ValueError(f"{path}: the weights do not match the network config stored with them ({e})") from e
     return net.to(device).eval(), ck

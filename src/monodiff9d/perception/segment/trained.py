@@ -37,7 +37,7 @@ import monodiff9d
 from monodiff9d.config_check import check_types
 from monodiff9d.data.categories import category
 from monodiff9d.devices import resolve_device
-from monodiff9d.io import atomic_torch_save, safe_torch_load
+from monodiff9d.io import atomic_torch_save, float32_state_dict, safe_torch_load
 from monodiff9d.perception.base import Instance
 
 __all__ = [
@@ -342,7 +342,7 @@ def load_segmenter_net(path: str | os.PathLike[str], device: str | torch.device 
     ck = read_segmenter_checkpoint(path)
     model = build_segmenter_net(ck["config"])
     try:
-        model.load_state_dict(ck["model"], strict=True)
+        model.load_state_dict(float32_state_dict(ck["model"], path), strict=True)
     except RuntimeError as e:  # missing / unexpected keys, shape mismatches
         raise ValueError(f"{path}: the weights do not fit the net config it records ({e})") from None
     return model.to(device).eval(), ck
