@@ -372,6 +372,32 @@ CASES = [
         lambda i, w: _eval(i, w, "--masks", "gt", checkpoint=i.p("nan_weights.pt")),
         _s("nan_weights.pt: weight"),
     ),
+    # --- one device resolver, one KEY=VALUE parser (main) ----------------------------------------------------------
+    Case("predict-device-meta", lambda i, w: _predict(i, w, "--device", "meta"), _s("--device: expected cpu, cuda")),
+    Case("evaluate-device-meta", lambda i, w: _eval(i, w, "--device", "meta"), _s("--device: expected cpu, cuda")),
+    Case(
+        "depth-precompute-device-meta",
+        lambda i, w: ["depth", "precompute", i.real275, "--estimator", "simulated-lvm", "--device", "meta"],
+        _s("--device: expected cpu, cuda"),
+    ),
+    Case("train-device-meta", lambda i, w: _train(i, w, "device=meta"), _s("device: expected null")),
+    Case("train-set-not-yaml", lambda i, w: _train(i, w, "seed=["), _s("the value is not valid YAML")),
+    Case(
+        "train_depth-set-python-tag",
+        lambda i, w: [
+            "train-depth",
+            "--config",
+            REPO / "configs/depth.yaml",
+            "--set",
+            "seed=!!python/object:os.system",
+        ],
+        _s("the value is not valid YAML"),
+    ),
+    Case(
+        "predict-option-not-yaml",
+        lambda i, w: _predict(i, w, "--segmenter-option", "checkpoint=["),
+        _s("the value is not valid YAML"),
+    ),
 ]
 
 

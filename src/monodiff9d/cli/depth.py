@@ -152,8 +152,11 @@ def run(args: argparse.Namespace) -> int:
         value = getattr(args, name)
         if value is not None:
             options[name] = value
-    if options.get("device") == "cuda" and "LOCAL_RANK" in os.environ:
-        options["device"] = f"cuda:{int(os.environ['LOCAL_RANK'])}"
+    if args.device is not None:  # checked (and, under torchrun, made the rank's cuda:LOCAL_RANK) before any work
+        from monodiff9d.devices import resolve_device
+
+        local, world = int(os.environ.get("LOCAL_RANK", "0")), int(os.environ.get("WORLD_SIZE", "1"))
+        options["device"] = str(resolve_device(args.device, "--device", local_rank=local, world_size=world))
     bar = None
 
     def start(total: int) -> None:
