@@ -245,6 +245,26 @@ def test_bad_inputs_raise_clear_errors(weights, frame, tmp_path):
         MonoDiff9DPipeline.from_pretrained(weights, min_score=float("nan"))
 
 
+def test_bad_cameras_are_refused_naming_the_image(weights, frame):
+    rgb, depth = frame.read_color(), frame.read_sensor_depth()
+    masks = instances(GroundTruthMasks()(frame, rgb))
+    pipe = MonoDiff9DPipeline.from_pretrained(weights)
+    skewed = REAL275.K.copy()
+    skewed[0, 1] = 0.5
+    for camera, message in (
+        (REAL275.K.T, r"intrinsics of image_0: the last row must be \[0, 0, 1\]"),  # transposed
+        (skewed, r"intrinsics of image_0: K\[0, 1\] = 0.5 is a skew"),
+        ((591.0, 590.0, 1e9, 244.0), "intrinsics of image_0: cx=1e.09 px puts the principal point far outside"),
+        ((1e300, 590.0, 322.0, 244.0), "intrinsics of image_0: fx=1e.300 px is not a plausible focal length"),
+        ((True, 590.0, 322.0, 244.0), "intrinsics of image_0: fx must be a number, got True"),
+        (np.zeros((3, 3)), "intrinsics of image_0: singular matrix"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            pipe(rgb, camera, masks=masks, depth=depth)
+    (out,) = pipe(rgb, REAL275.K, masks=masks, depth=depth).poses  # the real camera as a K
+    assert out.intrinsics == REAL275
+
+
 def test_degenerate_predictions_are_scored_as_misses_not_a_crash(frame):
     """An untrained paper-preset model can output a singular raw rotation or a zero size: validation and evaluate
     keep going and count it, the prediction cannot match."""

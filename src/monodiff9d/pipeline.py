@@ -234,29 +234,18 @@ def as_rgb(image: ImageLike, what: str = "image") -> np.ndarray:
 
 
 def as_intrinsics(intrinsics: IntrinsicsLike, image_hw: tuple[int, int], what: str = "intrinsics") -> Intrinsics:
-    """:class:`Intrinsics` for an image of ``image_hw``: from an Intrinsics (its size must match), a
-    ``(fx, fy, cx, cy)`` sequence or a (3, 3) camera matrix (both take the image's size)."""
+    """:class:`Intrinsics` for an image of ``image_hw`` (pixels): from an Intrinsics (its size must match), a
+    ``(fx, fy, cx, cy)`` sequence or a (3, 3) row-major camera matrix (both take the image's size), all checked
+    by the one validator of :mod:`monodiff9d.geometry.camera` (errors name ``what``)."""
     h, w = int(image_hw[0]), int(image_hw[1])
     if isinstance(intrinsics, Intrinsics):
         if (intrinsics.height, intrinsics.width) != (h, w):
             raise ValueError(
                 f"{what}: the camera is for {intrinsics.width}x{intrinsics.height} images but the image is {w}x{h} "
-                "(resize the image, or scale the intrinsics with Intrinsics.scaled)"
+                "(resize the image, or give the resized image's camera: Intrinsics.resized)"
             )
         return intrinsics
-    a = np.asarray(intrinsics, dtype=np.float64)
-    if a.shape == (3, 3):
-        K = a
-    elif a.shape == (4,):
-        K = np.array([[a[0], 0.0, a[2]], [0.0, a[1], a[3]], [0.0, 0.0, 1.0]])
-    else:
-        raise ValueError(f"{what}: expected Intrinsics, (fx, fy, cx, cy) or a (3, 3) matrix, got shape {a.shape}")
-    if not np.all(np.isfinite(K)):
-        raise ValueError(f"{what}: non-finite values {K.tolist()}")
-    try:
-        return Intrinsics.from_matrix(K, w, h)
-    except ValueError as e:
-        raise ValueError(f"{what}: {e}") from e
+    return Intrinsics.from_values(intrinsics, w, h, what=what)
 
 
 def _detections(masks: Sequence[Instance], image_hw: tuple[int, int], what: str) -> list[Detection]:

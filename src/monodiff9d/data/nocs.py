@@ -280,7 +280,8 @@ def synthetic_intrinsics(root: Path, split: str) -> Intrinsics:
     meta = read_json(path, "the synthetic generator's dataset.json")
     try:
         intr = meta["splits"][split]["params"]["intrinsics"]
-        return Intrinsics(**{k: intr[k] for k in ("fx", "fy", "cx", "cy", "width", "height")})
+        values = {k: intr[k] for k in ("fx", "fy", "cx", "cy", "width", "height")}
+        return Intrinsics.checked(**values, what=f"{path}: splits.{split}.params.intrinsics")
     except (KeyError, TypeError) as e:
         raise ValueError(f"{path}: no intrinsics recorded for split {split!r} ({type(e).__name__}: {e})") from None
 

@@ -39,7 +39,7 @@ from monodiff9d.data.categories import category
 from monodiff9d.data.codecs import read_color, read_depth, read_mask
 from monodiff9d.data.frames import BACKGROUND_ID, FrameRef, GroundTruth, resolve_root, validate_ground_truth
 from monodiff9d.data.samples import mask_box
-from monodiff9d.geometry.camera import Intrinsics
+from monodiff9d.geometry.camera import Intrinsics, check_camera_matrix
 from monodiff9d.io import load_pickle, read_json
 
 WILD6D_CATEGORIES: tuple[str, ...] = ("bottle", "bowl", "camera", "laptop", "mug")
@@ -111,7 +111,7 @@ class Wild6DFrameRef(FrameRef):
             raise FileNotFoundError(f"{self.color_path}: no such file (expected the Wild6D colour image)")
         with Image.open(self.color_path) as im:  # the header only: the size of the pixel grid K refers to
             w, h = im.size
-        return Intrinsics.from_matrix(K, w, h)
+        return Intrinsics.from_matrix(K, w, h, what=f"{self.metadata_path}: 'K' (for the {w}x{h} image)")
 
     def read_instance_map(self) -> np.ndarray:
         """(H, W) uint8, 1 on the object, 255 elsewhere (read-only: the decode is cached, as
@@ -164,8 +164,7 @@ def read_metadata_K(path: str | os.PathLike[str]) -> np.ndarray:
         K = np.asarray(meta["K"], dtype=np.float64).reshape(3, 3).T
     except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"{path}: 'K': expected 9 numbers, column-major 3x3 ({type(e).__name__}: {e})") from None
-    if not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0 or K[2, 2] != 1.0:
-        raise ValueError(f"{path}: 'K' is not a camera matrix after transposing: {K.tolist()}")
+    check_camera_matrix(K, what=f"{path}: 'K' is not a camera matrix after transposing")
     return K
 
 

@@ -30,7 +30,6 @@ from monodiff9d.geometry.camera import Intrinsics
         ({"png_compress_level": None}, "png_compress_level: expected an integer, got None"),
         ({"handle_min_pixels": -1}, "handle_min_pixels: expected a non-negative integer"),
         ({"intrinsics": (577.5, 577.5, 319.5, 239.5, 640, 480)}, "intrinsics: expected a monodiff9d.geometry.camera"),
-        ({"intrinsics": Intrinsics(100, 100, 40, 30, 80.5, 60)}, "intrinsics.width: expected an integer, got 80.5"),
         ({"scale_ranges": [("bottle", (0.1, 0.2))]}, "scale_ranges: expected a mapping"),
         ({"scale_ranges": {**DEFAULT_SCALE_RANGES, "mug": "ab"}}, "scale_ranges: expected a mapping .*'mug'"),
         ({"scale_ranges": {**DEFAULT_SCALE_RANGES, "mug": (0.1, None)}}, r"scale_ranges\['mug'\]: expected"),
@@ -43,6 +42,12 @@ from monodiff9d.geometry.camera import Intrinsics
 def test_bad_types_name_the_field(kwargs, message):
     with pytest.raises(ValueError, match=message):
         SynthConfig(**kwargs)
+
+
+def test_a_camera_of_a_fractional_size_cannot_be_made():
+    """The camera validator refuses it before SynthConfig sees it (was: ``intrinsics.width`` refused here)."""
+    with pytest.raises(ValueError, match=r"Intrinsics: image width must be an integer number of pixels, got 80\.5"):
+        Intrinsics(100, 100, 40, 30, 80.5, 60)
 
 
 def test_lists_become_tuples_and_the_defaults_pass():

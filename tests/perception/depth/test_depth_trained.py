@@ -64,7 +64,9 @@ def test_estimator_shapes_units_dtype(checkpoint, hw):
     est = perception.depth_estimator("synthetic-trained", checkpoint=checkpoint)
     assert isinstance(est, perception.DepthEstimator) and est.name == "synthetic-trained-depth"
     h, w = hw
-    cam = _cam(h, w)
+    # the focal length in proportion to the image (60 px at 61 px wide): 60 px across 640 would be a 159-degree
+    # pinhole, which the camera validator refuses
+    cam = _cam(h, w, f=60.0 * w / 61)
     d = est(_image(h, w), cam)
     assert d.shape == (h, w) and d.dtype == np.float32 and np.isfinite(d).all()
     # metres in the network's range, scaled by the focal correction
