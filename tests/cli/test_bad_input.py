@@ -92,6 +92,7 @@ def inputs(real275_dir, tiny_weights, tmp_path_factory) -> Inputs:
     (root / "foreign").mkdir()
     (root / "foreign" / "thesis.tex").write_text("precious\n")
     (root / "a_file").write_text("x\n")
+    _camera_files(root, frame.parent)
     return Inputs(root, color, depth, mrcnn, tiny_weights, root / "res_ok", real275_dir, pwned)
 
 
@@ -124,6 +125,33 @@ def _results_dict(mrcnn: dict, change: dict) -> dict:
     if change.get("pred_class_ids") == "float":
         d["pred_class_ids"] = d["pred_class_ids"].astype(np.float64) + 0.7
     return d
+
+
+def _camera_files(root: Path, frame_dir: Path) -> None:
+    """Intrinsics files as users get them wrong (a transposed or skewed K, a JSON ``true``, a negative fx, Latin-1
+    bytes), and the REAL275 frame turned clockwise to portrait (colour, depth .npy, instance PNG + categories)."""
+    import json
+
+    from monodiff9d.data.codecs import read_depth, read_mask, read_meta
+    from monodiff9d.geometry.camera import REAL275
+
+    np.savetxt(root / "K_transposed.txt", REAL275.K.T)
+    skewed = REAL275.K.copy()
+    skewed[0, 1] = 0.5
+    np.savetxt(root / "K_skew.txt", skewed)
+    values = {"fx": 591.0125, "fy": 590.16775, "cx": 322.525, "cy": 244.11084}
+    (root / "intr_true.json").write_text(json.dumps({**values, "fx": True}))
+    (root / "intr_negative.json").write_text(json.dumps({**values, "fx": -591.0125}))
+    (root / "intr_latin1.json").write_bytes(
+        json.dumps({**values, "camera": "caméra"}, ensure_ascii=False).encode("latin-1")
+    )
+    turn = lambda a: np.ascontiguousarray(np.rot90(a, k=-1))  # noqa: E731 (clockwise)
+    Image.open(frame_dir / "0004_color.png").transpose(Image.Transpose.ROTATE_270).save(root / "portrait.png")
+    np.save(root / "portrait_depth.npy", turn(read_depth(frame_dir / "0004_depth.png")))
+    imap = read_mask(frame_dir / "0004_mask.png")
+    Image.fromarray(turn(imap)).save(root / "portrait_mask.png")
+    cats = {str(k): int(c) for k, c, _ in read_meta(frame_dir / "0004_meta.txt") if np.any(imap == k)}
+    (root / "portrait_cats.json").write_text(json.dumps(cats))
 
 
 def _snapshot(*folders: Path) -> dict[str, bytes]:
@@ -346,6 +374,70 @@ CASES = [
     Case("demo-missing-image", lambda i, w: ["demo", "--out", w / "d", "--image", w / "n.png"], _s("n.png")),
     Case("demo-missing-config", lambda i, w: ["demo", "--out", w / "d", "--config", w / "c.yaml"], _s("c.yaml")),
     Case("demo-out-foreign", lambda i, w: ["demo", "--out", i.p("foreign")], _s("not a folder monodiff9d wrote")),
+    # --- intrinsics and numbers (geometry) ---
+    # One camera validator (geometry/camera.py) for --intrinsics, --intrinsics-file, --camera + --resize-intrinsics
+    Case(
+        "predict-intrinsics-file-transposed-K",
+        lambda i, w: [*_predict(i, w)[:2], "--intrinsics-file", i.p("K_transposed.txt"), *_predict(i, w)[4:]],
+        _s("K_transposed.txt: the last row must be [0, 0, 1], got [322.525, 244.11084, 1.0]"),
+    ),
+    Case(
+        "predict-intrinsics-file-skew",
+        lambda i, w: [*_predict(i, w)[:2], "--intrinsics-file", i.p("K_skew.txt"), *_predict(i, w)[4:]],
+        _s("K_skew.txt: K[0, 1] = 0.5 is a skew, which the model does not support"),
+    ),
+    Case(
+        "predict-intrinsics-file-json-true",
+        lambda i, w: [*_predict(i, w)[:2], "--intrinsics-file", i.p("intr_true.json"), *_predict(i, w)[4:]],
+        _s("intr_true.json: fx must be a number, got True"),
+    ),
+    Case(
+        "predict-intrinsics-huge-focal",
+        lambda i, w: [*_predict(i, w)[:2], "--intrinsics", "1e300,590,322,244", *_predict(i, w)[4:]],
+        _s("--intrinsics: fx=1e+300 px is not a plausible focal length for a 640x480 image"),
+    ),
+    Case(
+        "predict-intrinsics-far-principal-point",
+        lambda i, w: [*_predict(i, w)[:2], "--intrinsics", "591,590,1e9,244", *_predict(i, w)[4:]],
+        _s("--intrinsics: cx=1e+09 px puts the principal point far outside the 640x480 image"),
+    ),
+    Case(
+        "predict-intrinsics-negative-focal",
+        lambda i, w: [*_predict(i, w)[:2], "--intrinsics=-591,590,322,244", *_predict(i, w)[4:]],
+        _s("argument --intrinsics: focal lengths must be positive, got fx=-591"),
+    ),
+    Case(
+        "synth-intrinsics-huge-focal",
+        lambda i, w: ["synth", "--out", w / "d", "--scenes", "1", "--intrinsics", "1e300,577.5,319.5,239.5,640,480"],
+        _s("argument --intrinsics: fx=1e+300 px is not a plausible focal length"),
+    ),
+    # --resize-intrinsics of a landscape camera to a portrait (rotated) image: fx, fy would become 443 and 787 px
+    Case(
+        "predict-resize-intrinsics-rotated-image",
+        lambda i, w: [
+            *["predict", i.p("portrait.png"), "--camera", "real275", "--resize-intrinsics", "--checkpoint", i.weights],
+            *["--depth-file", i.p("portrait_depth.npy"), "--masks", i.p("portrait_mask.png")],
+            *["--categories", i.p("portrait_cats.json"), "--out", w / "out"],
+        ],
+        _s("--resize-intrinsics with --camera real275: the image is 480x640"),
+    ),
+    # argparse takes a value starting with '-' for an option
+    Case(
+        "predict-intrinsics-dash-value",
+        lambda i, w: [*_predict(i, w)[:2], "--intrinsics", "-591,590,322,244", *_predict(i, w)[4:]],
+        _s("write --intrinsics=VALUE; focal lengths must be positive anyway"),
+    ),
+    # an intrinsics file that is not UTF-8, or with a negative fx
+    Case(
+        "predict-intrinsics-file-not-utf8",
+        lambda i, w: [*_predict(i, w)[:2], "--intrinsics-file", i.p("intr_latin1.json"), *_predict(i, w)[4:]],
+        _s("intr_latin1.json: not UTF-8 text"),
+    ),
+    Case(
+        "predict-intrinsics-file-negative-fx",
+        lambda i, w: [*_predict(i, w)[:2], "--intrinsics-file", i.p("intr_negative.json"), *_predict(i, w)[4:]],
+        _s("intr_negative.json: focal lengths must be positive"),
+    ),
 ]
 
 

@@ -72,3 +72,25 @@ def key_value(text: str) -> Assignment:
 def dotted_key_value(text: str) -> Assignment:
     """An argparse ``type`` for ``--set KEY=VALUE`` config overrides (:func:`assignment`, dotted keys)."""
     return assignment(text, dotted=True)
+
+
+def explain_dash_values(parser: argparse.ArgumentParser, notes: dict[str, str] | None = None) -> None:
+    """Make ``parser``'s "expected one argument" error say what to do.
+
+    argparse reads a value that starts with ``-`` and is not a plain negative number (``-591,590,322,244``)
+    as an option, so ``--intrinsics -591,...`` stops with only "argument --intrinsics: expected one argument".
+    The message then adds that such a value must be written ``--option=VALUE``, and ``notes[option]`` (e.g. that
+    the value must be positive anyway).
+    """
+    notes = dict(notes or {})
+    report = parser.error
+
+    def error(message: str):  # argparse calls self.error: an instance attribute overrides the method
+        m = re.fullmatch(r"argument (-[\w-]+)(?:/-[\w-]+)*: expected one argument", message)
+        if m:
+            option = m[1]
+            note = f"; {notes[option]}" if option in notes else ""
+            message += f" (a value that starts with '-' is read as an option: write {option}=VALUE{note})"
+        report(message)
+
+    parser.error = error  # type: ignore[method-assign]

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from monodiff9d.cli._help import command_help, key_value
+from monodiff9d.cli._help import command_help, explain_dash_values, key_value
 from monodiff9d.cli.weights import default_weight
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".webp")
@@ -35,14 +35,20 @@ EXAMPLES = (
 
 
 def _intrinsics(text: str) -> tuple[float, float, float, float]:
-    parts = text.split(",")
+    """``--intrinsics FX,FY,CX,CY``: four finite numbers with positive focal lengths (the checks that need no
+    image; the rest, against each image's size, in :func:`camera_for`)."""
+    from monodiff9d.geometry.camera import check_pinhole
+
     try:
-        vals = tuple(float(p) for p in parts)
+        vals = tuple(float(p) for p in text.split(","))
     except ValueError:
         vals = ()
-    if len(vals) != 4 or not all(v == v and abs(v) != float("inf") for v in vals):
+    if len(vals) != 4:
         raise argparse.ArgumentTypeError(f"expected fx,fy,cx,cy (four numbers, pixels), got {text!r}")
-    return vals  # type: ignore[return-value]
+    try:
+        return check_pinhole(*vals, what="--intrinsics")[:4]
+    except ValueError as e:  # argparse names the option itself
+        raise argparse.ArgumentTypeError(str(e).removeprefix("--intrinsics: ")) from None
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -101,6 +107,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="replace an earlier predict output in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
+    explain_dash_values(p, {"--intrinsics": "focal lengths must be positive anyway"})
 
 
 def find_images(inputs: list[str]) -> list[Path]:
@@ -137,66 +144,68 @@ def output_names(images: list[Path]) -> list[str]:
     return names
 
 
-def read_intrinsics_file(path: str) -> tuple[float, float, float, float, tuple[int, int] | None]:
-    """``(fx, fy, cx, cy, (width, height) or None)`` from a JSON (``fx, fy, cx, cy`` or ``K``, optionally
-    ``width``/``height``) or a text file holding the 3x3 K."""
+def read_intrinsics_file(path: str, image_size: tuple[int, int]):
+    """The camera of an ``--intrinsics-file``: a UTF-8 JSON object (``fx, fy, cx, cy`` or ``K``, optionally
+    ``width``/``height``) or a text file holding the 3x3 row-major K, checked by the one validator of
+    :mod:`monodiff9d.geometry.camera`. ``image_size`` ``(width, height)``, pixels, is taken when the file
+    names none.
+
+    Raises:
+        FileNotFoundError, ValueError: naming the file and what was expected.
+    """
+    import io
+
     import numpy as np
 
+    from monodiff9d.geometry.camera import Intrinsics
+
     p = Path(path)
+    label = f"--intrinsics-file {p}"
     if not p.is_file():
-        raise FileNotFoundError(f"--intrinsics-file {p}: no such file")
-    text = p.read_text()
+        raise FileNotFoundError(f"{label}: no such file")
+    try:
+        text = p.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(
+            f"{label}: not UTF-8 text (byte {e.object[e.start]:#04x} at offset {e.start}); expected JSON with "
+            "fx, fy, cx, cy (or K), or a text 3x3 K"
+        ) from None
     try:
         d = json.loads(text)
     except ValueError:
         d = None
+    size: tuple[Any, Any] = image_size
     if isinstance(d, dict):
+        if "width" in d or "height" in d:
+            size = (d.get("width"), d.get("height"))  # None for a missing one: refused by the validator
         if all(k in d for k in ("fx", "fy", "cx", "cy")):
-            vals = [d[k] for k in ("fx", "fy", "cx", "cy")]
-        elif "K" in d:
-            K = np.asarray(d["K"], dtype=float)
-            if K.shape != (3, 3):
-                raise ValueError(f"--intrinsics-file {p}: 'K' must be 3x3, got shape {K.shape}")
-            vals = [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]
-        else:
-            raise ValueError(f"--intrinsics-file {p}: expected keys fx, fy, cx, cy (or K), got {sorted(d)}")
-    else:
-        try:
-            K = np.loadtxt(p, dtype=float, ndmin=2)
-        except ValueError as e:
-            raise ValueError(f"--intrinsics-file {p}: neither JSON nor a 3x3 matrix of numbers ({e})") from e
-        if K.shape != (3, 3):
-            raise ValueError(f"--intrinsics-file {p}: expected a 3x3 matrix, got shape {K.shape}")
-        vals = [K[0, 0], K[1, 1], K[0, 2], K[1, 2]]
+            return Intrinsics.checked(*(d[k] for k in ("fx", "fy", "cx", "cy")), *size, what=label)
+        if "K" in d:
+            return Intrinsics.from_matrix(d["K"], *size, what=f"{label}: 'K'")
+        raise ValueError(f"{label}: expected keys fx, fy, cx, cy (or K), got {sorted(d)}")
+    if d is not None:
+        raise ValueError(f"{label}: expected a JSON object with fx, fy, cx, cy (or K), got {type(d).__name__}")
     try:
-        out = tuple(float(v) for v in vals)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"--intrinsics-file {p}: fx, fy, cx, cy must be numbers") from e
-    if not all(np.isfinite(out)):
-        raise ValueError(f"--intrinsics-file {p}: non-finite values {out}")
-    size = None
-    if isinstance(d, dict) and ("width" in d or "height" in d):
-        try:
-            size = (int(d["width"]), int(d["height"]))
-        except (KeyError, TypeError, ValueError) as e:
-            raise ValueError(f"--intrinsics-file {p}: width and height must both be integers") from e
-    return (*out, size)  # type: ignore[return-value]
+        K = np.loadtxt(io.StringIO(text), dtype=float, ndmin=2)
+    except ValueError as e:
+        raise ValueError(f"{label}: neither JSON nor a 3x3 matrix of numbers ({e})") from e
+    return Intrinsics.from_matrix(K, *size, what=label)
 
 
 def camera_for(args: argparse.Namespace, image_hw: tuple[int, int], what: str):
     """The image's Intrinsics. ``--intrinsics`` numbers carry no image size: they are taken as the image's.
     ``--camera`` (640x480) and an ``--intrinsics-file`` with ``width``/``height`` must match the image, or are
-    scaled to it with ``--resize-intrinsics``."""
+    scaled to it with ``--resize-intrinsics`` (refused for another aspect ratio: a rotated or cropped image).
+    Every camera goes through the validator of :mod:`monodiff9d.geometry.camera`."""
     from monodiff9d.geometry.camera import PRESETS, Intrinsics
 
     h, w = image_hw
     if args.intrinsics:
-        return Intrinsics(*args.intrinsics, w, h)
+        return Intrinsics.checked(*args.intrinsics, w, h, what=f"{what}: --intrinsics")
     if args.camera:
         base, label = PRESETS[args.camera], f"--camera {args.camera}"
     else:
-        fx, fy, cx, cy, size = read_intrinsics_file(args.intrinsics_file)
-        base, label = Intrinsics(fx, fy, cx, cy, *(size or (w, h))), f"--intrinsics-file {args.intrinsics_file}"
+        base, label = read_intrinsics_file(args.intrinsics_file, (w, h)), f"--intrinsics-file {args.intrinsics_file}"
     if (base.height, base.width) == (h, w):
         return base
     if not args.resize_intrinsics:
@@ -204,7 +213,7 @@ def camera_for(args: argparse.Namespace, image_hw: tuple[int, int], what: str):
             f"{what}: the image is {w}x{h} but {label} is for {base.width}x{base.height} images "
             "(give this camera's intrinsics, or --resize-intrinsics to scale them to the image)"
         )
-    return base.scaled(w / base.width, h / base.height)
+    return base.resized(w, h, what=f"{what}: --resize-intrinsics with {label}")
 
 
 def read_masks(args: argparse.Namespace, image: Path, shape: tuple[int, int]):

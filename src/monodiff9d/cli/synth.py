@@ -15,7 +15,7 @@ import threading
 from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
-from monodiff9d.cli._help import command_help
+from monodiff9d.cli._help import command_help, explain_dash_values
 from monodiff9d.constants import CAMERA25_INTRINSICS
 
 if TYPE_CHECKING:
@@ -25,11 +25,16 @@ if TYPE_CHECKING:
 def _intrinsics(text: str) -> Intrinsics:
     from monodiff9d.geometry.camera import Intrinsics
 
+    parts = text.split(",")
     try:
-        fx, fy, cx, cy, w, h = (float(x) for x in text.split(","))
-        return Intrinsics(fx, fy, cx, cy, int(w), int(h))
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(f"expected fx,fy,cx,cy,width,height ({e})") from None
+        fx, fy, cx, cy = (float(x) for x in parts[:4])
+        w, h = (int(x) for x in parts[4:])  # 640.5 is not a size: refused, not truncated
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected fx,fy,cx,cy,width,height (pixels), got {text!r}") from None
+    try:
+        return Intrinsics.checked(fx, fy, cx, cy, w, h, what="--intrinsics")
+    except ValueError as e:  # the camera validator; argparse names the option itself
+        raise argparse.ArgumentTypeError(str(e).removeprefix("--intrinsics: ")) from None
 
 
 def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -70,6 +75,7 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
+    explain_dash_values(p, {"--intrinsics": "focal lengths must be positive anyway"})
     return p
 
 
