@@ -11,9 +11,10 @@ import pytest
 import torch
 from PIL import Image
 
-from monodiff9d.data.loaders import TestDataset, make_test_loader
+from monodiff9d.data.loaders import TestDataset, collate_frames, make_test_loader
 from monodiff9d.data.nocs import nocs_frames
 from monodiff9d.data.sources import GroundTruthMasks, MrcnnMasks, SensorDepth
+from monodiff9d.diffusion.config import MAX_HYPOTHESES
 from monodiff9d.diffusion.config import preset as diffusion_preset
 from monodiff9d.geometry.camera import REAL275
 from monodiff9d.geometry.rotations import project_to_so3
@@ -239,10 +240,44 @@ def test_bad_inputs_raise_clear_errors(weights, frame, tmp_path):
     ):
         with pytest.raises(ValueError, match=message):
             pipe(rgb, REAL275, masks=masks, depth=depth, **kw)
-    with pytest.raises(ValueError, match="point_seed: expected an integer, got '1'"):
+    with pytest.raises(ValueError, match=r"point_seed: expected an integer in \[0, 2\*\*64 - 1\], got '1'"):
         MonoDiff9DPipeline.from_pretrained(weights, point_seed="1")
     with pytest.raises(ValueError, match="min_score: expected a finite number, got nan"):
         MonoDiff9DPipeline.from_pretrained(weights, min_score=float("nan"))
+
+
+def test_numbers_are_bounded_before_any_work(weights, frame):
+    """Steps, hypotheses, seeds and the score threshold are refused with their range, before an image is read
+    (an empty batch included), through every entry point: ``__call__``, ``predict_objects``, ``predict_frames``."""
+    rgb, depth = frame.read_color(), frame.read_sensor_depth()
+    masks = instances(GroundTruthMasks()(frame, rgb))
+    pipe = MonoDiff9DPipeline.from_pretrained(weights)
+    T = pipe.diffusion.num_train_timesteps
+    steps = rf"num_inference_steps: expected an integer in \[1, {T}\], got 1000000000 \(at most the {T} timesteps"
+    hyps = r"num_hypotheses: expected an integer in \[1, 256\], got 200000 \(at most 256: all hypotheses"
+    for kw, message in (({"num_inference_steps": 10**9}, steps), ({"num_hypotheses": 200_000}, hyps)):
+        with pytest.raises(ValueError, match=message):
+            pipe(rgb, REAL275, masks=masks, depth=depth, **kw)
+        with pytest.raises(ValueError, match=message):  # no object: nothing to sample, still refused
+            pipe(rgb, REAL275, masks=[], depth=depth, **kw)
+        with pytest.raises(ValueError, match=message):
+            pipe.predict_frames(iter(()), **kw)
+    objects = collate_frames([TestDataset([frame], GroundTruthMasks(), SensorDepth())[0]]).objects
+    with pytest.raises(ValueError, match=hyps):
+        pipe.predict_objects(objects, num_hypotheses=200_000)
+    assert pipe.check_sampling(T, MAX_HYPOTHESES) == (T, MAX_HYPOTHESES)
+    assert pipe.check_sampling() == (pipe.diffusion.sampling_steps, pipe.diffusion.num_hypotheses)
+    with pytest.raises(ValueError, match=r"--steps: expected an integer in \[1, 1000\], got 1001"):
+        pipe.check_sampling(1001, None, names=("--steps", "--hypotheses"))
+    for seed in (-1, 2**64, 1.0, True):
+        with pytest.raises(ValueError, match=r"point_seed: expected an integer in \[0, 2\*\*64 - 1\]"):
+            MonoDiff9DPipeline.from_pretrained(weights, point_seed=seed)
+    assert MonoDiff9DPipeline.from_pretrained(weights, point_seed=2**64 - 1).point_seed == 2**64 - 1
+    for score in (2.0, -0.1, True):
+        with pytest.raises(ValueError, match="min_score: expected"):
+            pipe.min_score = score
+    pipe.min_score = 1  # keeps only detections of score 1
+    assert pipe.min_score == 1.0
 
 
 def test_bad_cameras_are_refused_naming_the_image(weights, frame):

@@ -2,6 +2,8 @@
 
 Shared by the training, depth-training and segmenter-training configs (one implementation): ``bool`` is not an
 ``int``, a ``float`` field takes any finite number, ``tuple[int, ...]`` a list of ints, ``Literal`` its values.
+:func:`checked_int` and :func:`checked_number` apply the same rules, with a range, to single arguments (the
+pipeline's, the diffusion's and the command lines' numbers).
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ import contextlib
 import dataclasses
 import functools
 import math
+import numbers
 import os
 import types
 import typing
@@ -100,3 +103,41 @@ def check_types(obj: Any, prefix: str, expected: Mapping[str, str] | None = None
                     float(value)
                     hint = " (YAML reads a number such as 1e-4 without a decimal point as a string: write 1.0e-4)"
             raise ValueError(f"{prefix}{f.name}: expected {want}, got {show(value)}{hint}")
+
+
+def checked_int(name: str, value: Any, low: int, high: int | None = None, *, why: str = "") -> int:
+    """``value`` as an int in ``[low, high]`` (``high`` None: no upper bound).
+
+    2.5, True or '3' are errors, never truncated or parsed; ``why`` (where ``high`` comes from) ends the
+    message of a value above ``high``.
+
+    Raises:
+        ValueError: ``"{name}: expected ..., got ..."``.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name}: expected an integer, got {value!r}")
+    if value < low or (high is not None and value > high):
+        if high is not None:
+            bound = f"an integer in [{low}, {high}]"
+        else:
+            bound = "a positive integer" if low == 1 else f"an integer >= {low}"
+        reason = f" ({why})" if why and high is not None and value > high else ""
+        raise ValueError(f"{name}: expected {bound}, got {value}{reason}")
+    return int(value)
+
+
+def checked_number(name: str, value: Any, low: float | None = None, high: float | None = None) -> float:
+    """``value`` as a finite float in ``[low, high]`` (None: unbounded on that side); True and '0.5' are errors.
+
+    Raises:
+        ValueError: ``"{name}: expected ..., got ..."``.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not math.isfinite(value):
+        raise ValueError(f"{name}: expected a finite number, got {value!r}")
+    if (low is not None and value < low) or (high is not None and value > high):
+        if low is not None and high is not None:
+            bound = f"a number in [{low:g}, {high:g}]"
+        else:
+            bound = f"a number >= {low:g}" if low is not None else f"a number <= {high:g}"
+        raise ValueError(f"{name}: expected {bound}, got {value:g}")
+    return float(value)

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from monodiff9d.config_check import checked_number
 from monodiff9d.data.batch import ObjectBatch
 from monodiff9d.data.categories import category as category_info
 from monodiff9d.data.codecs import read_color
@@ -45,7 +46,7 @@ from monodiff9d.data.loaders import DEFAULT_SAMPLE, FrameBatch, FrameSamples, co
 from monodiff9d.data.samples import SampleConfig
 from monodiff9d.data.sources import Detection
 from monodiff9d.devices import resolve_device
-from monodiff9d.diffusion.config import DiffusionConfig
+from monodiff9d.diffusion.config import DiffusionConfig, check_num_hypotheses
 from monodiff9d.diffusion.config import preset as diffusion_preset
 from monodiff9d.diffusion.sampling import sample_poses
 from monodiff9d.diffusion.schedule import make_sampling_scheduler
@@ -276,20 +277,30 @@ def _resolve(kind: str, value: Any, options: Mapping[str, Any] | None) -> Any:
 # ----------------------------------------------------------------------------------------------
 
 
-def _integer(name: str, value: Any, low: int, high: int | None = None) -> int:
-    """``value`` as an int in ``[low, high]``; 2.5, True or '3' are errors naming ``name`` (not truncated)."""
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise ValueError(f"{name}: expected an integer, got {value!r}")
-    if value < low or (high is not None and value > high):
-        bound = f"at least {low}" if high is None else f"in [{low}, {high}]"
-        raise ValueError(f"{name}: expected an integer {bound}, got {value}")
+#: Seeds run from 0 to 2**64 - 1: the range of ``torch.Generator.manual_seed`` (which turns a negative seed into
+#: 2**64 + seed, so -1 and 2**64 - 1 would be one seed under two names) and of the numpy seeds derived from it.
+MAX_SEED: int = 2**64 - 1
+
+
+def check_seed(value: Any, name: str = "seed") -> int:
+    """``value`` as a seed, an integer in [0, :data:`MAX_SEED`] (the point draws', the sampling noise's).
+
+    Raises:
+        ValueError: naming ``name`` (``point_seed``, ``--seed``) with the valid range.
+    """
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or not 0 <= value <= MAX_SEED:
+        raise ValueError(f"{name}: expected an integer in [0, 2**64 - 1], got {value!r}")
     return int(value)
 
 
-def _number(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.number) or not np.isfinite(value):
-        raise ValueError(f"{name}: expected a finite number, got {value!r}")
-    return float(value)
+def check_min_score(value: Any, name: str = "min_score") -> float:
+    """``value`` as a detection-score threshold in [0, 1] (scores are confidences in [0, 1]: a threshold above 1
+    would drop every detection without a word, one below 0 means nothing).
+
+    Raises:
+        ValueError: naming ``name`` (``min_score``, ``--min-score``).
+    """
+    return checked_number(name, value, 0.0, 1.0)
 
 
 class MonoDiff9DPipeline:
@@ -303,8 +314,8 @@ class MonoDiff9DPipeline:
         segmenter: a :class:`~monodiff9d.perception.base.Segmenter`, a registry name or None (masks per call).
         sample: crop / point settings (must match the model's training: 192 px, 1024 points by default).
         point_seed: seeds the point draws (image ``i`` of a call, detection ``j``); with the sampling generator's
-            seed it makes every output reproducible.
-        min_score: detections below this score are dropped before pose estimation.
+            seed it makes every output reproducible. An integer in [0, 2**64 - 1].
+        min_score: detections below this score (in [0, 1]) are dropped before pose estimation.
     """
 
     def __init__(
@@ -327,7 +338,7 @@ class MonoDiff9DPipeline:
         self.depth = _resolve("depth", depth, depth_options)
         self.segmenter = _resolve("segmenter", segmenter, segmenter_options)
         self.sample = sample
-        self.point_seed = _integer("point_seed", point_seed, 0)
+        self.point_seed = check_seed(point_seed, "point_seed")
         self.min_score = min_score
         self._schedulers: dict[int, Any] = {}
         #: how the weights were made (steps, seed, git commit, training config), as stored in the weights file
@@ -386,12 +397,36 @@ class MonoDiff9DPipeline:
 
     @property
     def min_score(self) -> float:
-        """Detections below this score are dropped before pose estimation."""
+        """Detections below this score (in [0, 1]) are dropped before pose estimation."""
         return self._min_score
 
     @min_score.setter
     def min_score(self, value: float) -> None:
-        self._min_score = _number("min_score", value)
+        self._min_score = check_min_score(value)
+
+    def check_sampling(
+        self,
+        num_inference_steps: Any = None,
+        num_hypotheses: Any = None,
+        *,
+        names: tuple[str, str] = ("num_inference_steps", "num_hypotheses"),
+    ) -> tuple[int, int]:
+        """``(S, K)``, the DDIM steps and hypotheses per object a call samples with (None: the diffusion
+        config's), checked: S in [1, ``num_train_timesteps``] (:meth:`DiffusionConfig.check_steps`), K in
+        [1, ``MAX_HYPOTHESES``] (:func:`~monodiff9d.diffusion.config.check_num_hypotheses`).
+
+        Every call checks its arguments here before any work; the command lines call it with ``names``
+        ``("--steps", "--hypotheses")`` right after loading the model, before any image is read.
+
+        Raises:
+            ValueError: naming the argument.
+        """
+        steps, k = self.diffusion.sampling_steps, self.diffusion.num_hypotheses
+        if num_inference_steps is not None:
+            steps = self.diffusion.check_steps(num_inference_steps, names[0])
+        if num_hypotheses is not None:
+            k = check_num_hypotheses(num_hypotheses, names[1])
+        return steps, k
 
     def _scheduler(self, steps: int) -> Any:
         if steps not in self._schedulers:
@@ -423,31 +458,31 @@ class MonoDiff9DPipeline:
         Args:
             objects: ``rgb (B, 3, S, S)``, ``points (B, N, 3)`` metres camera frame, ``category (B,)``.
             generator: the initial noise (on the model's device); None: a fresh one seeded 0.
-            num_inference_steps: DDIM steps S (default: the diffusion config's, 2 in the paper).
-            num_hypotheses: K samples per object, aggregated (default: the config's, 1 in the paper).
+            num_inference_steps: DDIM steps S in [1, T] (default: the diffusion config's, 2 in the paper).
+            num_hypotheses: K samples per object, aggregated, in [1, ``MAX_HYPOTHESES``] (default: the config's,
+                1 in the paper).
+
+        Raises:
+            ValueError: S or K out of range (:meth:`check_sampling`), even for an empty batch.
         """
+        steps, k = self.check_sampling(num_inference_steps, num_hypotheses)
         model = self.model
         model.eval()
         device = self.device
         if len(objects) == 0:
             z = np.zeros((0, 3))
             return ObjectPredictions(np.zeros((0, 3, 3)), z, z.copy())
-        if num_inference_steps is not None:
-            _integer("num_inference_steps", num_inference_steps, 1, self.diffusion.num_train_timesteps)
-        if num_hypotheses is not None:
-            _integer("num_hypotheses", num_hypotheses, 1)
         rgb, points, cats = objects.rgb.to(device), objects.points.to(device), objects.category.to(device)
         cond = model.encode(rgb, points)
         spread = None
         if model.config.diffusion:
-            steps = self.diffusion.sampling_steps if num_inference_steps is None else int(num_inference_steps)
             out = sample_poses(
                 model,
                 cond,
                 self._scheduler(steps),
                 self.diffusion,
                 self._generator(generator),
-                num_hypotheses=num_hypotheses,
+                num_hypotheses=k,
                 categories=cats,
             )
             R, t, s = out.rotation, out.translation, out.size
@@ -474,6 +509,7 @@ class MonoDiff9DPipeline:
     ) -> list[ImageResult]:
         """NOCS results (one :class:`ImageResult` per frame, in order) for the test frames of ``batches``
         (e.g. a :func:`~monodiff9d.data.loaders.make_test_loader`); what validation and ``evaluate`` score."""
+        self.check_sampling(num_inference_steps, num_hypotheses)  # before the first frame is read
         gen = self._generator(generator)
         results: list[ImageResult] = []
         for batch in batches:
@@ -513,6 +549,7 @@ class MonoDiff9DPipeline:
             A :class:`MonoDiff9DPipelineOutput` whose ``poses`` holds one :class:`PoseOutput` per image, in input
             order; a single image (not in a list) gives a list of one: ``pipe(rgb, K).poses[0]``.
         """
+        self.check_sampling(num_inference_steps, num_hypotheses)  # before any image is read or depth estimated
         single = not isinstance(image, list | tuple)
         images = [image] if single else list(image)
         cams, masks_in, depth_in = _per_image_inputs(len(images), single, intrinsics, masks, depth)

@@ -438,6 +438,47 @@ CASES = [
         lambda i, w: [*_predict(i, w)[:2], "--intrinsics-file", i.p("intr_negative.json"), *_predict(i, w)[4:]],
         _s("intr_negative.json: focal lengths must be positive"),
     ),
+    # numbers of predict and evaluate: the pipeline's checks, the option named with its range
+    Case(
+        "predict-min-score-above-one",
+        lambda i, w: _predict(i, w, "--min-score", "2"),
+        _s("--min-score: expected a number in [0, 1]"),
+    ),
+    Case(
+        "predict-seed-negative",
+        lambda i, w: _predict(i, w, "--seed", "-1"),
+        _s("--seed: expected an integer in [0, 2**64 - 1]"),
+    ),
+    Case(
+        "predict-seed-2-64",
+        lambda i, w: _predict(i, w, "--seed", str(2**64)),
+        _s("--seed: expected an integer in [0, 2**64 - 1]"),
+    ),
+    Case(
+        "predict-steps-beyond-timesteps",
+        lambda i, w: _predict(i, w, "--steps", "1000000000"),
+        _s("--steps: expected an integer in [1, 1000]"),
+    ),
+    Case(
+        "predict-hypotheses-huge",
+        lambda i, w: _predict(i, w, "--hypotheses", "200000"),
+        _s("--hypotheses: expected an integer in [1, 256]"),
+    ),
+    Case(
+        "evaluate-seed-negative",
+        lambda i, w: _eval(i, w, "--seed", "-1"),
+        _s("--seed: expected an integer in [0, 2**64 - 1]"),
+    ),
+    Case(
+        "evaluate-steps-beyond-timesteps",
+        lambda i, w: _eval(i, w, "--steps", "1000000000"),
+        _s("--steps: expected an integer in [1, 1000]"),
+    ),
+    Case(
+        "evaluate-hypotheses-huge",
+        lambda i, w: _eval(i, w, "--hypotheses", "200000"),
+        _s("--hypotheses: expected an integer in [1, 256]"),
+    ),
 ]
 
 

@@ -205,6 +205,16 @@ def test_explicit_noise_matches_generator():
         sample_poses(TinyEpsNet(), make_cond(B), None, cfg)  # neither generator nor noise
 
 
+def test_hypotheses_are_bounded_before_anything_is_drawn():
+    """K = 200000 would expand every condition 200000 times: refused up front, naming num_hypotheses."""
+    with pytest.raises(ValueError, match=r"num_hypotheses: expected an integer in \[1, 256\], got 200000"):
+        sample_poses(TinyEpsNet(), make_cond(2), None, DiffusionConfig(), gen(0), num_hypotheses=200_000)
+    with pytest.raises(ValueError, match=r"num_hypotheses: expected an integer, got 2\.5"):
+        sample_poses(TinyEpsNet(), make_cond(2), None, DiffusionConfig(), gen(0), num_hypotheses=2.5)
+    out = sample_poses(TinyEpsNet(), make_cond(2), None, DiffusionConfig(), gen(0), num_hypotheses=256)
+    assert out.num_hypotheses == 256
+
+
 def test_centroid_from_condition_or_argument():
     cond = make_cond(2)
     a = sample_poses(TinyEpsNet(), cond, None, DiffusionConfig(), gen(0))

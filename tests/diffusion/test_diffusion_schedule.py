@@ -21,6 +21,7 @@ from monodiff9d.diffusion import config as config_module
 from monodiff9d.diffusion import loss as loss_module
 from monodiff9d.diffusion import sampling as sampling_module
 from monodiff9d.diffusion import schedule as schedule_module
+from monodiff9d.diffusion.config import MAX_HYPOTHESES, check_num_hypotheses
 
 
 def test_paper_preset_is_official_behaviour():
@@ -63,6 +64,27 @@ def test_presets_are_frozen_data():
 def test_config_validation(bad):
     with pytest.raises(ValueError):
         DiffusionConfig(**bad)
+
+
+def test_steps_and_hypotheses_have_one_bound_each():
+    """S in [1, T] and K in [1, MAX_HYPOTHESES], the same check (and message) for the config, the scheduler and the
+    sampler; 2.5 or True is not a number of steps."""
+    cfg = DiffusionConfig()
+    assert cfg.check_steps(1000) == 1000 and check_num_hypotheses(MAX_HYPOTHESES) == MAX_HYPOTHESES == 256
+    steps = r"expected an integer in \[1, 1000\], got 1001 \(at most the 1000 timesteps the diffusion was trained"
+    with pytest.raises(ValueError, match="DiffusionConfig.sampling_steps: " + steps):
+        DiffusionConfig(sampling_steps=1001)
+    with pytest.raises(ValueError, match="num_steps: " + steps):
+        make_sampling_scheduler(cfg, num_steps=1001)
+    with pytest.raises(ValueError, match=r"num_steps: expected an integer, got 2\.5"):
+        make_sampling_scheduler(cfg, num_steps=2.5)
+    with pytest.raises(ValueError, match=r"--steps: expected an integer in \[1, 1000\], got 0$"):
+        cfg.check_steps(0, "--steps")
+    hyps = r"expected an integer in \[1, 256\], got 257 \(at most 256: all hypotheses of all objects"
+    with pytest.raises(ValueError, match="DiffusionConfig.num_hypotheses: " + hyps):
+        DiffusionConfig(num_hypotheses=257)
+    with pytest.raises(ValueError, match="--hypotheses: expected an integer, got True"):
+        check_num_hypotheses(True, "--hypotheses")
 
 
 def test_leading_spacing_official_timesteps():

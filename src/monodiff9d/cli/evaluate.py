@@ -135,10 +135,20 @@ def drawn_from_result(res):
 
 
 def _check_arguments(args: argparse.Namespace) -> None:
-    """Refuse non-positive ``--steps``, ``--hypotheses`` or ``--frames`` and negative ``--gallery`` or ``--workers``."""
-    for flag, v in (("--steps", args.steps), ("--hypotheses", args.hypotheses), ("--frames", args.frames)):
-        if v is not None and v < 1:
-            raise ValueError(f"{flag}: expected a positive integer, got {v}")
+    """Refuse, before anything is loaded: ``--steps`` or ``--frames`` < 1, ``--hypotheses`` outside
+    [1, MAX_HYPOTHESES], ``--seed`` outside [0, 2**64 - 1] (the pipeline's own checks, the option named), negative
+    ``--gallery`` or ``--workers``, an unknown ``--device``. ``--steps`` is bounded by the model's diffusion,
+    checked once it is loaded (:meth:`MonoDiff9DPipeline.check_sampling`)."""
+    from monodiff9d.config_check import checked_int
+    from monodiff9d.diffusion.config import check_num_hypotheses
+    from monodiff9d.pipeline import check_seed
+
+    for flag, v in (("--steps", args.steps), ("--frames", args.frames)):
+        if v is not None:
+            checked_int(flag, v, 1)
+    if args.hypotheses is not None:
+        check_num_hypotheses(args.hypotheses, "--hypotheses")
+    check_seed(args.seed, "--seed")
     if args.gallery < 0 or args.workers < 0:
         raise ValueError("--gallery and --workers: expected non-negative integers")
     from monodiff9d.devices import resolve_device
@@ -317,6 +327,7 @@ def run(args: argparse.Namespace) -> int:
     frames, extents, dataset, sub = _chosen_frames(args)
     loader, masks_kind = _test_loader(args, frames, extents, dataset, sub)
     pipe = MonoDiff9DPipeline.from_pretrained(args.checkpoint, device=args.device)
+    pipe.check_sampling(args.steps, args.hypotheses, names=("--steps", "--hypotheses"))  # the model's bound on S
     results, seconds = _predict(args, pipe, loader, len(frames))
     variants = [args.iou] + (["legacy"] if args.iou != "legacy" else [])
     evals = {v: evaluate(results, iou_variant=v) for v in variants}

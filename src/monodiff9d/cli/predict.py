@@ -12,7 +12,6 @@ import argparse
 import contextlib
 import glob
 import json
-import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -308,12 +307,20 @@ def build_backends(args: argparse.Namespace, single: bool):
 
 
 def _check_arguments(args: argparse.Namespace) -> None:
-    """Refuse non-positive ``--steps`` / ``--hypotheses``, a non-finite ``--min-score``, ``--categories`` alone."""
-    for flag, v in (("--steps", args.steps), ("--hypotheses", args.hypotheses)):
-        if v is not None and v < 1:
-            raise ValueError(f"{flag}: expected a positive integer, got {v}")
-    if not math.isfinite(args.min_score):
-        raise ValueError(f"--min-score: expected a finite number, got {args.min_score}")
+    """Refuse, before anything is loaded: ``--steps`` < 1, ``--hypotheses`` outside [1, MAX_HYPOTHESES],
+    ``--min-score`` outside [0, 1], ``--seed`` outside [0, 2**64 - 1] (the pipeline's own checks, the option
+    named), ``--categories`` alone, an unknown ``--device``. ``--steps`` is bounded by the model's diffusion,
+    checked once it is loaded (:meth:`MonoDiff9DPipeline.check_sampling`)."""
+    from monodiff9d.config_check import checked_int
+    from monodiff9d.diffusion.config import check_num_hypotheses
+    from monodiff9d.pipeline import check_min_score, check_seed
+
+    if args.steps is not None:
+        checked_int("--steps", args.steps, 1)
+    if args.hypotheses is not None:
+        check_num_hypotheses(args.hypotheses, "--hypotheses")
+    check_min_score(args.min_score, "--min-score")
+    check_seed(args.seed, "--seed")
     if args.categories and not args.masks:
         raise ValueError("--categories: only with --masks (an instance-id PNG)")
     from monodiff9d.devices import resolve_device
@@ -420,6 +427,7 @@ def run(args: argparse.Namespace) -> int:
     depth, seg, depth_desc, seg_desc = build_backends(args, single=len(images) == 1)
     pipe = MonoDiff9DPipeline.from_pretrained(args.checkpoint, device=args.device, point_seed=args.seed)
     pipe.min_score = args.min_score
+    pipe.check_sampling(args.steps, args.hypotheses, names=("--steps", "--hypotheses"))  # the model's bound on S
     out_dir = Path(args.out)
     gen = torch.Generator(device=pipe.device)
     extra = {"checkpoint": str(args.checkpoint), "depth": depth_desc, "segmenter": seg_desc, "seed": args.seed}

@@ -31,7 +31,7 @@ from typing import Literal
 
 import torch
 
-from monodiff9d.config_check import check_types
+from monodiff9d.config_check import check_types, checked_int
 from monodiff9d.model.pose import pose_scale
 
 BetaSchedule = Literal["linear", "squaredcos_cap_v2"]
@@ -45,6 +45,27 @@ TIMESTEP_SPACINGS: tuple[str, ...] = ("leading", "trailing")
 LOSS_KINDS: tuple[str, ...] = ("official", "squared")
 REDUCTIONS: tuple[str, ...] = ("mean", "median")
 PREDICTION_TYPES: tuple[str, ...] = ("epsilon", "sample", "v_prediction")
+
+
+#: The most pose hypotheses K per object a sampler draws. All K are one batched network pass of B * K rows per
+#: DDIM step, and a row costs the paper's denoiser about 0.1 MB and 50 ms of a 2-core CPU (measured; the compact
+#: one 0.03 MB and 3 ms). A bound, rather than batching the rows, because time grows with K whatever the batching:
+#: at 256 a crowded frame of 20 objects is 5120 rows, 0.5 GB and minutes on a CPU, where K = 200000 asks for
+#: hundreds of GB or never ends. More would buy nothing: the aggregate's sampling error falls as 1 / sqrt(K),
+#: 5.7 times below the 8 of the ``improved`` preset at 256, far under the spread of the hypotheses themselves.
+MAX_HYPOTHESES: int = 256
+
+
+def check_num_hypotheses(value: object, name: str = "num_hypotheses") -> int:
+    """``value`` as the number K of pose hypotheses per object: an integer in [1, :data:`MAX_HYPOTHESES`].
+
+    The one check of K: the config, the sampler, the pipeline and the command lines (``--hypotheses``) use it.
+
+    Raises:
+        ValueError: naming ``name``.
+    """
+    why = f"at most {MAX_HYPOTHESES}: all hypotheses of all objects are one batched network pass"
+    return checked_int(name, value, 1, MAX_HYPOTHESES, why=why)
 
 
 def _check_choice(name: str, value: str, choices: tuple[str, ...]) -> None:
@@ -142,12 +163,8 @@ class DiffusionConfig:
         _check_choice("aggregate_size", self.aggregate_size, REDUCTIONS)
         if self.num_train_timesteps < 1:
             raise ValueError(f"DiffusionConfig.num_train_timesteps must be >= 1, got {self.num_train_timesteps}")
-        if not 1 <= self.sampling_steps <= self.num_train_timesteps:
-            raise ValueError(
-                f"DiffusionConfig.sampling_steps must be in [1, {self.num_train_timesteps}], got {self.sampling_steps}"
-            )
-        if self.num_hypotheses < 1:
-            raise ValueError(f"DiffusionConfig.num_hypotheses must be >= 1, got {self.num_hypotheses}")
+        self.check_steps(self.sampling_steps, "DiffusionConfig.sampling_steps")
+        check_num_hypotheses(self.num_hypotheses, "DiffusionConfig.num_hypotheses")
         if not 0.0 < self.beta_start < self.beta_end < 1.0:
             raise ValueError(
                 f"DiffusionConfig: need 0 < beta_start < beta_end < 1, got {self.beta_start}, {self.beta_end}"
@@ -161,6 +178,19 @@ class DiffusionConfig:
                 "DiffusionConfig.size_scale / translation_scale must be > 0, got "
                 f"{self.size_scale}, {self.translation_scale}"
             )
+
+    def check_steps(self, value: object, name: str = "num_inference_steps") -> int:
+        """``value`` as a number S of DDIM steps: an integer in [1, ``num_train_timesteps``].
+
+        DDIM steps are distinct timesteps of the training schedule, so there are at most T of them (S = T is
+        the full DDPM chain; diffusers refuses more). The one check of S: the config, the sampling scheduler,
+        the pipeline and the command lines (``--steps``) use it.
+
+        Raises:
+            ValueError: naming ``name``.
+        """
+        why = f"at most the {self.num_train_timesteps} timesteps the diffusion was trained with"
+        return checked_int(name, value, 1, self.num_train_timesteps, why=why)
 
     def pose_scale(self, device: torch.device | str | None = None, dtype: torch.dtype = torch.float32) -> torch.Tensor:
         """(15,) metres (or matrix entries) per diffused unit of each pose component: ``x_metric = x * scale``."""

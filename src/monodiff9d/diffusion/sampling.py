@@ -28,7 +28,7 @@ from monodiff9d.diffusion.aggregate import (
     symmetry_mask,
     vector_spread,
 )
-from monodiff9d.diffusion.config import DiffusionConfig
+from monodiff9d.diffusion.config import DiffusionConfig, check_num_hypotheses
 from monodiff9d.diffusion.schedule import make_sampling_scheduler
 from monodiff9d.geometry.rotations import project_to_so3
 from monodiff9d.model.pose import POSE_DIM, ROTATION, SIZE, TRANSLATION
@@ -218,7 +218,8 @@ def sample_poses(
             projection, aggregation); also the schedule and timesteps when ``scheduler`` is ``None``.
         generator: the source of the initial noise (and of the DDIM noise when eta > 0); a
             ``torch.Generator`` on the centroid's device. Not needed when ``noise`` is given and eta = 0.
-        num_hypotheses: K; default ``config.num_hypotheses``.
+        num_hypotheses: K, in [1, :data:`~monodiff9d.diffusion.config.MAX_HYPOTHESES`]; default
+            ``config.num_hypotheses``.
         centroid: (B, 3) point centroid, metres, camera frame, added back to the translations; default
             ``cond.centroid``. Its device and dtype are those of the samples.
         categories: (B,) NOCS class ids 1..6, for the symmetry-aware rotation aggregate (``None``: none).
@@ -231,6 +232,7 @@ def sample_poses(
         :class:`PoseSamples`.
     Raises:
         TypeError: ``config`` is not a :class:`DiffusionConfig`, or one was passed as ``scheduler``.
+        ValueError: ``num_hypotheses`` is not an integer in [1, ``MAX_HYPOTHESES``] (or another argument is bad).
     """
     if not isinstance(config, DiffusionConfig):
         raise TypeError(f"sample_poses: config must be a DiffusionConfig, got {type(config).__name__}")
@@ -238,9 +240,7 @@ def sample_poses(
         raise TypeError("sample_poses: scheduler must be a DDIM scheduler or None; pass the DiffusionConfig as config")
     if scheduler is None:
         scheduler = make_sampling_scheduler(config)
-    K = config.num_hypotheses if num_hypotheses is None else int(num_hypotheses)
-    if K < 1:
-        raise ValueError(f"sample_poses: num_hypotheses must be >= 1, got {K}")
+    K = config.num_hypotheses if num_hypotheses is None else check_num_hypotheses(num_hypotheses)
 
     c = _find_centroid(cond, centroid)
     if c.ndim != 2 or c.shape[1] != 3:

@@ -61,9 +61,7 @@ def make_sampling_scheduler(config: DiffusionConfig, num_steps: int | None = Non
         the scheduler; ``scheduler.timesteps`` is an int64 CPU tensor (S,), largest first (it stays on
         the CPU: the sampler passes Python ints to ``step``, and the 0-d alphas broadcast to any device).
     """
-    steps = config.sampling_steps if num_steps is None else int(num_steps)
-    if not 1 <= steps <= config.num_train_timesteps:
-        raise ValueError(f"num_steps must be in [1, {config.num_train_timesteps}], got {steps}")
+    steps = config.sampling_steps if num_steps is None else config.check_steps(num_steps, "num_steps")
     scheduler = DDIMScheduler(**_common_kwargs(config), set_alpha_to_one=config.set_alpha_to_one)
     scheduler.set_timesteps(steps)
     return scheduler
