@@ -3,12 +3,22 @@
 from __future__ import annotations
 
 import pickle
+import warnings
 
 import numpy as np
 import pytest
 from PIL import Image
 
-from monodiff9d.data.codecs import read_color, read_coord, read_depth, read_depth_array, read_mask, read_meta
+from monodiff9d.data.codecs import (
+    MAX_IMAGE_PIXELS,
+    open_image,
+    read_color,
+    read_coord,
+    read_depth,
+    read_depth_array,
+    read_mask,
+    read_meta,
+)
 from monodiff9d.io import read_json
 
 FRAME = "Real/test/scene_4/0004"
@@ -96,7 +106,7 @@ def test_wrong_image_kinds(tmp_path):
     with pytest.raises(ValueError, match=r"grey8\.png: image mode 'L' is not a depth encoding"):
         read_depth(tmp_path / "grey8.png")
     Image.fromarray(np.zeros((4, 4), np.uint16)).save(tmp_path / "d16.png")
-    with pytest.raises(ValueError, match=r"d16\.png: image mode .* is not an 8-bit RGB colour image"):
+    with pytest.raises(ValueError, match=r"d16\.png: a 16-bit single-channel image \(mode 'I;16'\): a depth map\?"):
         read_color(tmp_path / "d16.png")
     with pytest.raises(ValueError, match=r"d16\.png: image mode .* is not an 8-bit instance mask"):
         read_mask(tmp_path / "d16.png")
@@ -114,3 +124,74 @@ def test_bad_meta_and_json(tmp_path):
     (tmp_path / "j").write_bytes(pickle.dumps(1))
     with pytest.raises(ValueError, match=r"j: not valid JSON"):
         read_json(tmp_path / "j")
+
+
+# -- images: decompression bombs, photos and depth maps -------------------------------------------------------------
+
+
+def _png_claiming(png: bytes, width: int, height: int) -> bytes:
+    """A real PNG whose IHDR (CRC fixed) claims ``width`` x ``height``."""
+    import struct
+    import zlib
+
+    ihdr = b"IHDR" + struct.pack(">II", width, height) + png[24:29]
+    return png[:12] + ihdr + struct.pack(">I", zlib.crc32(ihdr)) + png[33:]
+
+
+@pytest.mark.parametrize("reader", [read_color, read_depth, read_mask, read_coord])
+@pytest.mark.parametrize(("w", "h", "shown"), [(20_000, 20_000, "400000000"), (10_000, 10_000, "10000x10000")])
+def test_decompression_bombs_are_one_error(real275_dir, tmp_path, reader, w, h, shown):
+    # 4e8 pixels: beyond twice Pillow's limit (Pillow raises); 1e8: between its limit and twice it (Pillow only
+    # warns): both are one ValueError naming the file, and no warning.
+    raw = (real275_dir / f"{FRAME}_color.png").read_bytes()
+    (tmp_path / "bomb.png").write_bytes(_png_claiming(raw, w, h))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        with pytest.raises(ValueError, match=rf"bomb\.png: {shown} pixels, more than the 89478485 an image may have"):
+            reader(tmp_path / "bomb.png")
+
+
+def test_the_pixel_limit_is_monodiff9ds_not_pillows_global(real275_dir, tmp_path, monkeypatch):
+    from PIL import Image as PILImage
+
+    raw = (real275_dir / f"{FRAME}_color.png").read_bytes()
+    (tmp_path / "bomb.png").write_bytes(_png_claiming(raw, 10_000, 10_000))
+    monkeypatch.setattr(PILImage, "MAX_IMAGE_PIXELS", None)  # a caller that turned Pillow's check off
+    with pytest.raises(ValueError, match=r"bomb\.png: 10000x10000 pixels"):
+        read_color(tmp_path / "bomb.png")
+    monkeypatch.setattr(PILImage, "MAX_IMAGE_PIXELS", 1000)  # ... or lowered it: the message still names the file
+    with pytest.raises(ValueError, match=r"bomb\.png: 100000000 pixels, more than the 2000 Pillow is set to allow"):
+        read_color(tmp_path / "bomb.png")
+    monkeypatch.undo()
+    assert MAX_IMAGE_PIXELS == 89_478_485
+    with open_image(real275_dir / f"{FRAME}_color.png", "x", load=False) as im:
+        assert im.size == (640, 480)
+
+
+def test_read_color_takes_photos_and_refuses_depth_maps(real275_dir, tmp_path):
+    path = real275_dir / f"{FRAME}_color.png"
+    rgb = read_color(path)
+    photo = Image.open(path)
+    for mode in ("L", "P", "RGBA", "LA"):  # 8-bit grey, palette and RGBA photos work as before
+        photo.convert(mode).save(tmp_path / f"{mode}.png")
+        np.testing.assert_array_equal(
+            read_color(tmp_path / f"{mode}.png"), np.asarray(photo.convert(mode).convert("RGB"))
+        )
+    photo.convert("RGBA").save(tmp_path / "RGBA.png")
+    np.testing.assert_array_equal(read_color(tmp_path / "RGBA.png"), rgb)
+    with pytest.raises(
+        ValueError,
+        match=r"0004_depth\.png: a 16-bit single-channel image \(mode 'I;16'\): a depth "
+        r"map\? expected an 8-bit RGB colour photo",
+    ):
+        read_color(real275_dir / f"{FRAME}_depth.png")
+    mm = np.asarray(Image.open(real275_dir / f"{FRAME}_depth.png"))  # uint16 millimetres
+    Image.fromarray(mm.astype(np.int32)).save(tmp_path / "d32.tif")
+    with pytest.raises(ValueError, match=r"d32\.tif: a 32-bit integer single-channel image \(mode 'I'\): a depth map"):
+        read_color(tmp_path / "d32.tif")
+    Image.fromarray(mm.astype(np.float32) / 1000).save(tmp_path / "df.tif")
+    with pytest.raises(ValueError, match=r"df\.tif: a 32-bit float single-channel image \(mode 'F'\): a depth map"):
+        read_color(tmp_path / "df.tif")
+    photo.convert("1").save(tmp_path / "bw.png")
+    with pytest.raises(ValueError, match=r"bw\.png: a 1-bit image \(mode '1'\): a mask\?"):
+        read_color(tmp_path / "bw.png")

@@ -100,6 +100,7 @@ def _cached(stamp: Path, digest: str, outputs: list[Path]) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     from monodiff9d.cli.weights import default_weight
+    from monodiff9d.data.codecs import read_color
     from monodiff9d.io import atomic_write_text
     from monodiff9d.outputs import check_output_dir, claim_output_dir, mark_output_dir
 
@@ -112,6 +113,12 @@ def run(args: argparse.Namespace) -> int:
     image = Path(args.image or os.environ.get(REAL_DEMO_ENV) or REPO.parent / "shared/data/real275-demo/0000_color.png")
     if not image.is_file():
         raise FileNotFoundError(f"--image {image}: no such file (the real photo predict runs on)")
+    # Decoded now, not by the predict step at the end: a depth PNG or a broken file is refused before minutes of
+    # data generation and training.
+    try:
+        read_color(image)
+    except ValueError as e:
+        raise ValueError(f"--image {e}") from None
     depth_w, seg_w = default_weight("depth"), default_weight("segmenter")  # fail early, naming make weights
     out = Path(args.out)
     data, logs = out / "data", out / "logs"

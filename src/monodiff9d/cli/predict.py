@@ -243,13 +243,10 @@ def read_depth_file(path: str, shape: tuple[int, int]):
         return read_depth_array(p, shape)
     if p.suffix.lower() != ".png":
         raise ValueError(f"--depth-file {p}: expected a 16-bit millimetre .png or a metres .npy")
-    from PIL import Image
+    from monodiff9d.data.codecs import open_image
 
-    try:
-        with Image.open(p) as im:
-            mode = im.mode
-    except OSError as e:
-        raise ValueError(f"--depth-file {p}: not a readable PNG ({e})") from e
+    with open_image(p, "--depth-file: a 16-bit single-channel PNG (millimetres)", load=False) as im:
+        mode = im.mode
     if mode not in ("I;16", "I;16B", "I;16L", "I;16N", "I"):
         # An RGB-D camera's depth is one 16-bit channel; a colour PNG here is almost surely the wrong file.
         raise ValueError(f"--depth-file {p}: image mode {mode!r}; expected a 16-bit single-channel PNG (millimetres)")

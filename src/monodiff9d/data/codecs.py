@@ -1,16 +1,29 @@
 """Image, depth and text codecs of the NOCS / Wild6D layouts (colour, depth, instance masks, NOCS maps, meta
 files, depth arrays) and a deterministic PNG encoder. Every reader names the file and what it expected when the file
 is missing or unreadable. Atomic writes and safe loads are in :mod:`monodiff9d.io`.
+
+Every image read (here, the mask files, the header peeks) goes through :func:`open_image`, which refuses more
+than :data:`MAX_IMAGE_PIXELS` pixels, a decompression bomb, before decoding.
 """
 
 from __future__ import annotations
 
 import io
 import os
+import re
+import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+#: The most pixels an image may have. Pillow's own default (``PIL.Image.MAX_IMAGE_PIXELS``, a quarter GiB of RGB
+#: pixels), here enforced as one hard limit: Pillow only warns up to twice it, and a warning would be a second line
+#: on stderr. It is far above every camera photo this task sees (REAL275, CAMERA25 and Wild6D are 640x480; a 48 MP
+#: phone photo is 8000x6000), while a bigger image would cost gigabytes in the pipeline's full-resolution depth and
+#: mask arrays; a header that claims more is a bomb or wants downscaling. Kept here, not in Pillow's global, so a
+#: caller that changes that global does not change what monodiff9d accepts.
+MAX_IMAGE_PIXELS = 89_478_485
 
 
 def encode_png(arr: np.ndarray, compress_level: int = 6) -> bytes:
@@ -36,29 +49,88 @@ def encode_png(arr: np.ndarray, compress_level: int = 6) -> bytes:
 CAMERA_ENCODED_NO_DEPTH = 32001
 
 
-def _open_image(path: str | os.PathLike[str], expected: str) -> Any:
+def open_image(path: str | os.PathLike[str], expected: str, load: bool = True) -> Any:
+    """The Pillow image of ``path``, decoded (``load``) or only its header read (``load=False``: use it in a
+    ``with`` block so the file is closed).
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: not a readable image, or one whose header claims more than :data:`MAX_IMAGE_PIXELS` pixels
+            (checked before anything is decoded); the message names the file and ``expected``.
+    """
     from PIL import Image, UnidentifiedImageError
 
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such file (expected {expected})")
+
+    ours = f"the {MAX_IMAGE_PIXELS} an image may have"
+
+    def too_big(size: str, limit: str = ours) -> ValueError:
+        return ValueError(
+            f"{path}: {size} pixels, more than {limit} (a decompression bomb, or a photo to downscale first; "
+            f"expected {expected})"
+        )
+
+    unreadable = (UnidentifiedImageError, OSError, SyntaxError, ValueError)
     try:
-        im = Image.open(path)
-        im.load()
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
+        with warnings.catch_warnings():
+            # Pillow warns between its limit and twice it; those images are refused below anyway, so the warning
+            # would only be noise (a second line on stderr). Beyond twice its limit Pillow raises. The filter is
+            # process-wide state: under threads (data check's pool) a race can at worst let one warning through or
+            # leave this one filter set; the limit below holds either way.
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            im = Image.open(path)
+    except Image.DecompressionBombError as e:  # from the header alone: nothing was decoded
+        # Pillow does not hand over the image's size, only its message ("Image size (N pixels) exceeds ...").
+        count = re.search(r"\((\d+) pixels\)", str(e))
+        pillow = 2 * (Image.MAX_IMAGE_PIXELS or 0)  # where Pillow raises; a caller may have lowered its global
+        limit = ours if pillow >= MAX_IMAGE_PIXELS else f"the {pillow} Pillow is set to allow in this process"
+        raise too_big(count.group(1) if count else "too many", limit) from e
+    except unreadable as e:
         raise ValueError(f"{path}: not a readable image (expected {expected}; {type(e).__name__}: {e})") from e
+    if im.width * im.height > MAX_IMAGE_PIXELS:
+        im.close()
+        raise too_big(f"{im.width}x{im.height}")
+    if load:
+        try:
+            im.load()
+        except Image.DecompressionBombError as e:  # a frame of a multi-frame file bigger than its first
+            raise too_big("a frame of too many", f"the limit ({type(e).__name__}: {e})") from e
+        except unreadable as e:
+            raise ValueError(f"{path}: not a readable image (expected {expected}; {type(e).__name__}: {e})") from e
     return im
 
 
+# Single-channel modes that hold more than 8 bits: depth maps (or disparity), not photos.
+_DEPTH_LIKE_MODES = {
+    "I;16": "16-bit",
+    "I;16B": "16-bit",
+    "I;16L": "16-bit",
+    "I;16N": "16-bit",
+    "I": "32-bit integer",
+    "F": "32-bit float",
+}
+
+
 def read_color(path: str | os.PathLike[str]) -> np.ndarray:
-    """An 8-bit colour image as ``(H, W, 3) uint8`` in RGB order (alpha dropped, grey replicated).
+    """An 8-bit colour image as ``(H, W, 3) uint8`` in RGB order (alpha dropped; grey and palette images are
+    converted, as a grey photo is still a photo).
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: not a readable image, or not 8-bit (e.g. a 16-bit depth PNG passed by mistake).
+        ValueError: not a readable image, too many pixels (:func:`open_image`), or not a colour photo: a 16-bit or
+            32-bit single-channel image (a depth PNG passed by mistake), a 1-bit image (a mask).
     """
-    expected = "an 8-bit RGB colour image"
-    im = _open_image(path, expected)
+    expected = "an 8-bit RGB colour photo (grey, palette and RGBA photos work too)"
+    im = open_image(path, expected)
+    if im.mode in _DEPTH_LIKE_MODES:
+        raise ValueError(
+            f"{path}: a {_DEPTH_LIKE_MODES[im.mode]} single-channel image (mode {im.mode!r}): a depth map? "
+            f"expected {expected}"
+        )
+    if im.mode == "1":
+        raise ValueError(f"{path}: a 1-bit image (mode '1'): a mask? expected {expected}")
     if im.mode not in ("RGB", "RGBA", "L", "P", "LA", "CMYK", "YCbCr"):
         raise ValueError(f"{path}: image mode {im.mode!r} is not {expected}")
     if im.mode != "RGB":
@@ -77,7 +149,7 @@ def read_depth(path: str | os.PathLike[str], units_per_metre: float = 1000.0) ->
         FileNotFoundError: no such file.
         ValueError: unreadable, or an 8-bit grey image (no depth encoding fits it).
     """
-    im = _open_image(path, "a 16-bit depth PNG (millimetres)")
+    im = open_image(path, "a 16-bit depth PNG (millimetres)")
     if im.mode in ("I;16", "I;16B", "I;16L", "I;16N"):
         # Unsigned 16-bit: nothing to sanitise; divide straight into float32 metres.
         return np.asarray(im).astype(np.float32) * np.float32(1.0 / units_per_metre)
@@ -103,7 +175,7 @@ def read_mask(path: str | os.PathLike[str]) -> np.ndarray:
     A grey PNG is returned as is; a colour one gives its red channel, the channel the NOCS code
     reads as ``cv2.imread(path)[:, :, 2]`` (OpenCV's BGR index 2).
     """
-    im = _open_image(path, "an 8-bit instance mask PNG")
+    im = open_image(path, "an 8-bit instance mask PNG")
     if im.mode == "L":
         return np.asarray(im, dtype=np.uint8)
     if im.mode in ("RGB", "RGBA", "P", "LA"):
@@ -119,7 +191,7 @@ def read_coord(path: str | os.PathLike[str]) -> np.ndarray:
     File channels (R, G, B) = (x + 0.5, y + 0.5, 0.5 - z) * 255, the NOCS convention (its readers
     flip z after ``cv2.imread(...)[:, :, (2, 1, 0)] / 255``). Pixels off objects are meaningless.
     """
-    im = _open_image(path, "an 8-bit RGB NOCS coordinate map")
+    im = open_image(path, "an 8-bit RGB NOCS coordinate map")
     if im.mode not in ("RGB", "RGBA"):
         raise ValueError(f"{path}: image mode {im.mode!r} is not an RGB NOCS coordinate map")
     c = np.asarray(im.convert("RGB"), dtype=np.float32) / 255.0

@@ -36,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from monodiff9d.data.categories import category
-from monodiff9d.data.codecs import read_color, read_depth, read_mask
+from monodiff9d.data.codecs import open_image, read_color, read_depth, read_mask
 from monodiff9d.data.frames import BACKGROUND_ID, FrameRef, GroundTruth, resolve_root, validate_ground_truth
 from monodiff9d.data.samples import mask_box
 from monodiff9d.geometry.camera import Intrinsics
@@ -104,12 +104,9 @@ class Wild6DFrameRef(FrameRef):
         return read_depth(self.depth_path)
 
     def read_intrinsics(self) -> Intrinsics:
-        from PIL import Image
-
         K = read_metadata_K(self.metadata_path)
-        if not self.color_path.is_file():
-            raise FileNotFoundError(f"{self.color_path}: no such file (expected the Wild6D colour image)")
-        with Image.open(self.color_path) as im:  # the header only: the size of the pixel grid K refers to
+        # the header only: the size of the pixel grid K refers to
+        with open_image(self.color_path, "the Wild6D colour image", load=False) as im:
             w, h = im.size
         return Intrinsics.from_matrix(K, w, h)
 

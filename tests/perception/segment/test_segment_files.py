@@ -177,3 +177,20 @@ def test_errors_name_the_file(frame):
         MaskFiles(layout="stacked")
     with pytest.raises(FileNotFoundError, match=r"nothing\.png: no such image"):
         MaskFiles().read(stem.parent / "nothing.png")
+
+
+def test_mask_files_and_images_share_the_pixel_limit(frame, tmp_path):
+    import struct
+    import zlib
+
+    ref, rgb = frame
+    write_instance_map(ref)
+    png = side(ref, "instances.png").read_bytes()  # the real frame's mask, its header claiming 20000x20000
+    ihdr = b"IHDR" + struct.pack(">II", 20_000, 20_000) + png[24:29]
+    side(ref, "instances.png").write_bytes(png[:12] + ihdr + struct.pack(">I", zlib.crc32(ihdr)) + png[33:])
+    with pytest.raises(ValueError, match=r"0004_instances\.png: 400000000 pixels, more than the 89478485"):
+        MaskFiles()(ref, rgb)
+    # read(image) takes the image's size from its header: a bomb there is named too
+    shutil.copy(side(ref, "instances.png"), tmp_path / "photo.png")
+    with pytest.raises(ValueError, match=r"photo\.png: 400000000 pixels"):
+        MaskFiles().read(tmp_path / "photo.png")

@@ -39,6 +39,7 @@ from typing import Any, Literal
 import numpy as np
 
 from monodiff9d.data.categories import category
+from monodiff9d.data.codecs import open_image
 from monodiff9d.data.frames import FrameRef
 from monodiff9d.data.samples import mask_box
 from monodiff9d.data.sources import Detection
@@ -65,29 +66,18 @@ def _side(stem: Path, suffix: str) -> Path:
 
 
 def _open_png(path: Path) -> Any:
-    from PIL import Image, UnidentifiedImageError
-
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such mask file")
-    try:
-        im = Image.open(path)
-        im.load()
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
-        raise ValueError(f"{path}: not a readable image ({type(e).__name__}: {e})") from e
-    return im
+    # open_image: the pixel limit of every image read (a mask PNG can be a decompression bomb too)
+    return open_image(path, "a mask PNG")
 
 
 def _image_size(path: Path) -> tuple[int, int]:
     """(H, W) of an image from its header."""
-    from PIL import Image, UnidentifiedImageError
-
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no such image")
-    try:
-        with Image.open(path) as im:
-            return im.height, im.width
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
-        raise ValueError(f"{path}: not a readable image ({type(e).__name__}: {e})") from e
+    with open_image(path, "the image the masks belong to", load=False) as im:
+        return im.height, im.width
 
 
 def _read_instance_png(path: Path) -> np.ndarray:
