@@ -215,6 +215,14 @@ def test_bad_inputs_raise_clear_errors(weights, frame, tmp_path):
         pipe(rgb.astype(np.float32), REAL275, masks=masks, depth=depth)
     with pytest.raises(ValueError, match=r"depth of image_0: expected an \(480, 640\)"):
         pipe(rgb, REAL275, masks=masks, depth=depth[:10])
+    # the depth= argument goes through the one depth check: millimetres as integers, 1e30, complex
+    mm = np.round(depth * 1000).astype(np.uint16)
+    with pytest.raises(ValueError, match=r"depth of image_0: integer depth \(uint16\).*look like millimetres"):
+        pipe(rgb, REAL275, masks=masks, depth=mm)
+    with pytest.raises(ValueError, match=r"depth of image_0: depths up to 1e\+30 m"):
+        pipe(rgb, REAL275, masks=masks, depth=np.full_like(depth, 1e30))
+    with pytest.raises(ValueError, match=r"depth of image_0: complex depth"):
+        pipe(rgb, REAL275, masks=masks, depth=depth.astype(np.complex64))
     with pytest.raises(ValueError, match="mask shape"):
         pipe(rgb, REAL275, masks=[Instance(1, 1.0, np.ones((10, 10), bool))], depth=depth)
     with pytest.raises(ValueError, match="one entry per image"):

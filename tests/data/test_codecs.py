@@ -10,7 +10,9 @@ import pytest
 from PIL import Image
 
 from monodiff9d.data.codecs import (
+    MAX_DEPTH_M,
     MAX_IMAGE_PIXELS,
+    check_depth,
     open_image,
     read_color,
     read_coord,
@@ -18,6 +20,8 @@ from monodiff9d.data.codecs import (
     read_depth_array,
     read_mask,
     read_meta,
+    read_npy,
+    read_npy_header,
 )
 from monodiff9d.io import read_json
 
@@ -73,13 +77,15 @@ def test_depth_array_squeezes_and_checks(tmp_path):
     assert d.shape == (4, 5) and np.allclose(d, 0.7)
     np.save(tmp_path / "n.npy", np.array([[np.nan, -1.0, 2.0]]))
     assert read_depth_array(tmp_path / "n.npy").tolist() == [[0.0, 0.0, 2.0]]
-    with pytest.raises(ValueError, match=r"a\.npy: depth map is 5x4 but the image is 6x4"):
+    with pytest.raises(
+        ValueError, match=r"a\.npy: expected an \(4, 6\) depth map .* shape \(4, 5\) \(the image is 6x4\)"
+    ):
         read_depth_array(tmp_path / "a.npy", shape=(4, 6))
     np.save(tmp_path / "o.npy", np.array([{"x": 1}], dtype=object), allow_pickle=True)
-    with pytest.raises(ValueError, match=r"o\.npy: not a readable \.npy"):
+    with pytest.raises(ValueError, match=r"o\.npy: not a readable \.npy \(object arrays are pickles: refused"):
         read_depth_array(tmp_path / "o.npy")
     np.save(tmp_path / "v.npy", np.zeros(5))
-    with pytest.raises(ValueError, match=r"v\.npy: expected a monocular depth map"):
+    with pytest.raises(ValueError, match=r"v\.npy: expected an \(H, W\) depth map in metres, got float64 shape \(5,\)"):
         read_depth_array(tmp_path / "v.npy")
 
 
@@ -124,6 +130,105 @@ def test_bad_meta_and_json(tmp_path):
     (tmp_path / "j").write_bytes(pickle.dumps(1))
     with pytest.raises(ValueError, match=r"j: not valid JSON"):
         read_json(tmp_path / "j")
+
+
+# -- the one depth check -------------------------------------------------------------------------------------------
+
+
+def _real_depth_mm(real275_dir) -> np.ndarray:
+    return np.asarray(Image.open(real275_dir / f"{FRAME}_depth.png"))  # uint16 millimetres, 0 = none
+
+
+def test_check_depth_keeps_metres_and_zeroes_unknowns():
+    raw = np.array([[0.5, np.nan, np.inf], [-np.inf, -2.0, 100.0]], np.float64)
+    before = raw.copy()
+    d = check_depth(raw, "x")
+    assert d.dtype == np.float32 and d.tolist() == [[0.5, 0.0, 0.0], [0.0, 0.0, 100.0]]
+    np.testing.assert_array_equal(raw, before)  # the caller's array is not modified
+    assert check_depth(np.full((1, 1, 2, 3), 1.25, np.float16), "x", (2, 3, 3)).tolist() == [[1.25] * 3] * 2
+    assert MAX_DEPTH_M == 100.0
+
+
+def test_integer_depth_is_refused_with_the_millimetre_hint(real275_dir, tmp_path):
+    mm = _real_depth_mm(real275_dir)  # the real frame: median 1274 mm, up to 1868
+    for dtype in (np.int64, np.uint16):
+        np.save(tmp_path / "mm.npy", mm.astype(dtype))
+        with pytest.raises(
+            ValueError,
+            match=rf"mm\.npy: integer depth \({np.dtype(dtype)}\); expected a float .*"
+            r"median 1274, up to 1868\) look like millimetres",
+        ):
+            read_depth_array(tmp_path / "mm.npy", shape=(480, 640))
+    with pytest.raises(ValueError, match=r"est: integer depth \(int32\); .*\(convert it to float32 metres\)"):
+        check_depth(np.ones((2, 2), np.int32), "est")
+    # in float millimetres, the range check names the unit instead
+    np.save(tmp_path / "mmf.npy", mm.astype(np.float32))
+    with pytest.raises(
+        ValueError,
+        match=r"mmf\.npy: depths up to 1868 m \(\d+ pixels beyond 100 m.*median 1274\); "
+        r"expected metres: millimetres \(divide by 1000\)",
+    ):
+        read_depth_array(tmp_path / "mmf.npy")
+
+
+@pytest.mark.parametrize(
+    ("value", "message"),
+    [
+        (np.full((2, 2), 1e30, np.float32), r"depths up to 1e\+30 m \(4 pixels beyond 100 m"),
+        (np.full((2, 2), 1e300), r"depths up to 1e\+300 m"),  # not cast to float32 inf and zeroed
+        (np.full((2, 2), 100.001), r"depths up to 100\.001 m"),
+        (np.full((2, 2), 1 + 2j), r"complex depth; expected a real float array of metres"),
+        (np.ones((2, 2), bool), r"a boolean array \(a mask\?\)"),
+        (np.array([["a", "b"]]), r"a <U1 array"),
+        ([[1.0], [2.0, 3.0]], r"expected a depth map \(a float array of metres\), got list"),
+    ],
+)
+def test_check_depth_refuses(value, message):
+    with pytest.raises(ValueError, match=r"^depth of image_0: " + message):
+        check_depth(value, "depth of image_0")
+
+
+def test_depth_pngs_go_through_the_range_check(real275_dir):
+    path = real275_dir / f"{FRAME}_depth.png"
+    assert read_depth(path).max() == pytest.approx(1.868)
+    with pytest.raises(ValueError, match=r"0004_depth\.png: depths up to 1868 m"):
+        read_depth(path, units_per_metre=1.0)  # millimetres read as metres
+
+
+# -- bounded .npy reads ----------------------------------------------------------------------------------------------
+
+
+def _npy_claiming(path, data: np.ndarray, shape) -> None:
+    """``data``'s .npy whose header claims ``shape``: a real array under a damaged header."""
+    with open(path, "wb") as f:
+        np.lib.format.write_array_header_1_0(f, {"descr": data.dtype.str, "fortran_order": False, "shape": shape})
+        f.write(data.tobytes())
+
+
+def test_npy_header_is_checked_against_the_file_size(real275_dir, tmp_path):
+    metres = (_real_depth_mm(real275_dir) / 1000).astype(np.float32)
+    _npy_claiming(tmp_path / "big.npy", metres, (200_000, 200_000))  # 160 GB claimed, 1.2 MB held
+    with pytest.raises(
+        ValueError,
+        match=r"big\.npy: not a readable \.npy \(the header promises a float32 array of "
+        r"shape \(200000, 200000\), 160000000000 bytes, but the file holds 1228800;",
+    ):
+        read_depth_array(tmp_path / "big.npy")
+    np.save(tmp_path / "ok.npy", metres)
+    good = (tmp_path / "ok.npy").read_bytes()
+    (tmp_path / "cut.npy").write_bytes(good[:-1])
+    with pytest.raises(
+        ValueError, match=r"cut\.npy: not a readable \.npy .* 1228800 bytes, but the file holds 1228799"
+    ):
+        read_npy(tmp_path / "cut.npy")
+    (tmp_path / "long.npy").write_bytes(good + b"\0" * 4)
+    with pytest.raises(ValueError, match=r"long\.npy: not a readable \.npy .* the file holds 1228804"):
+        read_npy(tmp_path / "long.npy")
+    (tmp_path / "head.npy").write_bytes(good[:5])
+    with pytest.raises(ValueError, match=r"head\.npy: not a readable \.npy header"):
+        read_npy(tmp_path / "head.npy")
+    np.testing.assert_array_equal(read_depth_array(tmp_path / "ok.npy", (480, 640)), metres)
+    assert read_npy_header(tmp_path / "ok.npy")[:3] == ((480, 640), np.dtype(np.float32), False)
 
 
 # -- images: decompression bombs, photos and depth maps -------------------------------------------------------------
@@ -185,7 +290,7 @@ def test_read_color_takes_photos_and_refuses_depth_maps(real275_dir, tmp_path):
         r"map\? expected an 8-bit RGB colour photo",
     ):
         read_color(real275_dir / f"{FRAME}_depth.png")
-    mm = np.asarray(Image.open(real275_dir / f"{FRAME}_depth.png"))  # uint16 millimetres
+    mm = _real_depth_mm(real275_dir)
     Image.fromarray(mm.astype(np.int32)).save(tmp_path / "d32.tif")
     with pytest.raises(ValueError, match=r"d32\.tif: a 32-bit integer single-channel image \(mode 'I'\): a depth map"):
         read_color(tmp_path / "d32.tif")

@@ -145,6 +145,28 @@ def test_unusable_objects_and_frames_are_reported_not_replaced(real_frames, tmp_
     np.testing.assert_array_equal(a.objects[2].points, b.objects[2].points)
 
 
+def test_every_depth_source_goes_through_the_depth_check(real_frames):
+    # A Python-API source that returns the sensor's integer millimetres, or centimetres as floats: the loaders
+    # refuse them naming the source and the frame, for test and training samples alike.
+    class Millimetres:
+        name = "mm"
+
+        def __call__(self, ref, rgb, intrinsics):
+            return np.round(ref.read_sensor_depth() * 1000).astype(np.int64)
+
+    class Centimetres(Millimetres):
+        name = "cm"
+
+        def __call__(self, ref, rgb, intrinsics):
+            return ref.read_sensor_depth() * 100
+
+    key = "Real/test/scene_4/0004"
+    with pytest.raises(ValueError, match=rf"depth mm on {key}: integer depth \(int64\).*look like millimetres"):
+        TestDataset(real_frames, GroundTruthMasks(), Millimetres())[0]
+    with pytest.raises(ValueError, match=rf"depth cm on {key}: depths up to 186\.8 m .*centimetres \(by 100\)"):
+        TrainingDataset(real_frames, Centimetres(), max_fallbacks=0)[0]
+
+
 def test_min_points_rule(real_frames):
     fs = TestDataset(real_frames, GroundTruthMasks(), sample=SampleConfig(min_points=3000))[0]
     # Only the laptop (16k valid pixels) and the camera (3264) have 3000 valid depth pixels in view.

@@ -56,3 +56,15 @@ def test_depth_output_checks():
     assert d.tolist() == [[0.0, 0.0, 2.0]]
     with pytest.raises(ValueError, match=r"est: expected an \(4, 6\) depth map in metres, got float64 shape \(4, 5\)"):
         check_depth_output(np.zeros((4, 5)), (4, 6, 3), "est")
+
+
+def test_depth_output_is_the_one_depth_check():
+    torch = pytest.importorskip("torch")
+    assert check_depth_output(torch.full((1, 2, 3), 0.5), (2, 3, 3), "est").tolist() == [[0.5] * 3] * 2
+    with pytest.raises(ValueError, match=r"est: integer depth \(int64\).*median 1274, up to 1274\) look like milli"):
+        check_depth_output(np.full((2, 3), 1274), (2, 3, 3), "est")
+    with pytest.raises(ValueError, match=r"est: complex depth"):
+        check_depth_output(np.full((2, 3), 1.0 + 0.5j), (2, 3, 3), "est")
+    with pytest.raises(ValueError, match=r"est: depths up to 1e\+30 m \(6 pixels beyond 100 m"):
+        check_depth_output(np.full((2, 3), 1e30), (2, 3, 3), "est")
+    assert check_depth_output(np.full((2, 3), 100.0), (2, 3, 3), "est").max() == 100.0

@@ -81,7 +81,7 @@ from typing import Any, TypeVar
 import numpy as np
 
 from monodiff9d.data.categories import CATEGORIES, DATASET_INTRINSICS, category
-from monodiff9d.data.codecs import read_color, read_coord, read_depth, read_depth_array, read_mask, read_meta
+from monodiff9d.data.codecs import check_depth, read_color, read_coord, read_depth, read_mask, read_meta, read_npy
 from monodiff9d.data.frames import BACKGROUND_ID, FrameRef, resolve_root
 from monodiff9d.data.nocs import (
     MODEL_FILES,
@@ -327,9 +327,10 @@ class _FrameResult:
 
 
 def _depth_map(path: Path, shape: tuple[int, int] | None) -> np.ndarray:
-    """A monocular depth ``.npy`` as ``(H, W)``; non-finite values are an error (the reader would zero them)."""
-    depth = read_depth_array(path, shape)
-    raw = np.load(path, allow_pickle=False)
+    """A monocular depth ``.npy`` as ``(H, W)``, read and checked as every reader does (bounded, dtype, shape,
+    range); non-finite values are an error here too (the readers would zero them)."""
+    raw = read_npy(path, "a monocular depth map .npy, (H, W) or (1, 1, H, W) float metres")
+    depth = check_depth(raw, str(path), shape)
     bad = int(raw.size - np.count_nonzero(np.isfinite(raw)))
     if bad:
         raise ValueError(f"{path}: {bad} non-finite values (expected finite depths in metres)")

@@ -2,13 +2,20 @@
 files, depth arrays) and a deterministic PNG encoder. Every reader names the file and what it expected when the file
 is missing or unreadable. Atomic writes and safe loads are in :mod:`monodiff9d.io`.
 
-Every image read (here, the mask files, the header peeks) goes through :func:`open_image`, which refuses more
-than :data:`MAX_IMAGE_PIXELS` pixels, a decompression bomb, before decoding.
+Three checks every path shares:
+
+* :func:`open_image`: every image read (here, the mask files, the header peeks) refuses more than
+  :data:`MAX_IMAGE_PIXELS` pixels, a decompression bomb, before decoding.
+* :func:`read_npy`: every ``.npy`` read checks the header's shape against the file's size before allocating and
+  refuses object arrays (they are pickles).
+* :func:`check_depth`: every depth map (the ``.npy`` files, every estimator's output, the pipeline's ``depth=``, the
+  depth PNGs) is real floating point metres, finite or 0 where unknown, and at most :data:`MAX_DEPTH_M`.
 """
 
 from __future__ import annotations
 
 import io
+import math
 import os
 import re
 import warnings
@@ -24,6 +31,13 @@ import numpy as np
 #: mask arrays; a header that claims more is a bomb or wants downscaling. Kept here, not in Pillow's global, so a
 #: caller that changes that global does not change what monodiff9d accepts.
 MAX_IMAGE_PIXELS = 89_478_485
+
+#: The farthest depth, metres, a depth map may hold. The task's objects (bottle, bowl, camera, can, laptop, mug)
+#: are seen from well under 10 m, but the background of an estimate may be far: 100 m is above the 65.535 m a 16-bit
+#: millimetre PNG can hold and the 80 m cap of outdoor metric estimators (Depth Anything V2 Metric Outdoor, ZoeDepth
+#: KITTI), so no sensor or estimator output is refused, while a map in millimetres (any object beyond 10 cm) or in
+#: centimetres (beyond 1 m) is. Non-finite values are no depth, not too far (the rule of :func:`check_depth`).
+MAX_DEPTH_M = 100.0
 
 
 def encode_png(arr: np.ndarray, compress_level: int = 6) -> bytes:
@@ -147,12 +161,15 @@ def read_depth(path: str | os.PathLike[str], units_per_metre: float = 1000.0) ->
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: unreadable, or an 8-bit grey image (no depth encoding fits it).
+        ValueError: unreadable, an 8-bit grey image (no depth encoding fits it), or depths beyond
+            :data:`MAX_DEPTH_M` (another unit than ``units_per_metre``).
     """
     im = open_image(path, "a 16-bit depth PNG (millimetres)")
     if im.mode in ("I;16", "I;16B", "I;16L", "I;16N"):
-        # Unsigned 16-bit: nothing to sanitise; divide straight into float32 metres.
-        return np.asarray(im).astype(np.float32) * np.float32(1.0 / units_per_metre)
+        # Unsigned 16-bit: nothing to sanitise; divide straight into float32 metres (at most 65.535 m in millimetres,
+        # below MAX_DEPTH_M; another unit is checked).
+        d = np.asarray(im).astype(np.float32) * np.float32(1.0 / units_per_metre)
+        return d if units_per_metre >= 1000.0 else check_depth(d, str(path))
     if im.mode == "I":
         raw = np.asarray(im).astype(np.float32)
     elif im.mode in ("RGB", "RGBA"):
@@ -165,8 +182,8 @@ def read_depth(path: str | os.PathLike[str], units_per_metre: float = 1000.0) ->
             f"{path}: image mode {im.mode!r} is not a depth encoding (expected 16-bit grey millimetres or "
             "CAMERA25's 3-channel encoding)"
         )
-    raw[~np.isfinite(raw) | (raw < 0)] = 0.0
-    return raw / np.float32(units_per_metre)
+    # The range check of every depth map: a 32-bit 'I' image or a units_per_metre too small can exceed it.
+    return check_depth(raw / np.float32(units_per_metre), str(path))
 
 
 def read_mask(path: str | os.PathLike[str]) -> np.ndarray:
@@ -223,32 +240,133 @@ def read_meta(path: str | os.PathLike[str]) -> list[tuple[int, int, str]]:
     return out
 
 
+def read_npy_header(path: str | os.PathLike[str]) -> tuple[tuple[int, ...], np.dtype, bool, int]:
+    """``(shape, dtype, fortran_order, data offset)`` of a ``.npy`` file from its header alone.
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: not a ``.npy`` of format version 1 or 2 (the ones numpy writes for plain arrays).
+    """
+    path = Path(path)
+    with open(path, "rb") as f:
+        try:
+            version = np.lib.format.read_magic(f)
+            if version == (1, 0):
+                shape, fortran, dtype = np.lib.format.read_array_header_1_0(f)
+            elif version == (2, 0):
+                shape, fortran, dtype = np.lib.format.read_array_header_2_0(f)
+            else:
+                raise ValueError(f".npy format version {version[0]}.{version[1]} (expected 1.0 or 2.0)")
+        except (ValueError, EOFError, SyntaxError, TypeError) as e:
+            raise ValueError(f"{path}: not a readable .npy header ({type(e).__name__}: {e})") from e
+        return tuple(int(n) for n in shape), np.dtype(dtype), bool(fortran), f.tell()
+
+
+def read_npy(path: str | os.PathLike[str], expected: str = "a numeric .npy array") -> np.ndarray:
+    """A ``.npy`` array, read only once its header proves the file holds it.
+
+    The header's shape times the item size must be exactly the bytes after it: a header that claims 160 GB of a
+    1 MB file is refused before anything is allocated, and so is a truncated file. Object arrays are refused (their
+    data is a pickle); the reading itself never unpickles (``allow_pickle=False``).
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: naming the file and ``expected``: not a ``.npy``, an object array, or a header whose size
+            disagrees with the file's.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file (expected {expected})")
+    try:
+        shape, dtype, _, offset = read_npy_header(path)
+    except ValueError as e:
+        raise ValueError(f"{e}; expected {expected}") from None
+    if dtype.hasobject:
+        raise ValueError(f"{path}: not a readable .npy (object arrays are pickles: refused; expected {expected})")
+    need, have = math.prod(shape) * dtype.itemsize, path.stat().st_size - offset
+    if need != have:
+        raise ValueError(
+            f"{path}: not a readable .npy (the header promises a {dtype} array of shape {shape}, {need} bytes, but "
+            f"the file holds {have}; expected {expected})"
+        )
+    try:
+        return np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as e:
+        raise ValueError(f"{path}: not a readable .npy ({type(e).__name__}: {e}; expected {expected})") from e
+
+
+def check_depth(depth: Any, what: str, shape: tuple[int, ...] | None = None) -> np.ndarray:
+    """The one depth-map check: ``depth`` as ``(H, W) float32`` metres, 0 where there is no depth.
+
+    Every depth map goes through it: the ``.npy`` files (:func:`read_depth_array`: ``predict --depth-file``,
+    ``--depth precomputed`` and the training's ``data.depth``), the depth PNGs (:func:`read_depth`), every estimator's
+    output and the pipeline's ``depth=`` (``perception.check_depth_output``), every depth source the data loaders and
+    the depth evaluation read (``data.sources.frame_depth``) and ``depth precompute``'s writes.
+
+    * a real floating-point array: integers are refused (an integer array in millimetres read as metres would put
+      every object a kilometre away; the message says so when the values look like millimetres), and so are
+      booleans and complex numbers (an imaginary part is never dropped);
+    * leading singleton axes are squeezed (the official pipeline saves ``(1, 1, H, W)``); then ``(H, W)``, the
+      image's ``shape[:2]`` when given;
+    * NaN, infinite and negative values are no depth and become 0 (the rule of the sensors, whose 0 means none);
+    * a finite depth beyond :data:`MAX_DEPTH_M` is refused, with a hint at the unit.
+
+    ``what`` names the file or argument in the errors. The input is never modified.
+
+    Raises:
+        ValueError: any of the above.
+    """
+    try:
+        d = np.asarray(depth)
+    except (TypeError, ValueError) as e:
+        raise ValueError(
+            f"{what}: expected a depth map (a float array of metres), got {type(depth).__name__} ({e})"
+        ) from None
+    kind = d.dtype.kind
+    if kind in "iu":
+        pos = d[d > 0]
+        hint = "convert it to float32 metres"
+        if pos.size and np.median(pos) >= 100:
+            hint = (
+                f"the values (median {np.median(pos):g}, up to {pos.max()}) look like millimetres, as a 16-bit depth "
+                "image holds them: save depth / 1000 as float32 metres"
+            )
+        raise ValueError(f"{what}: integer depth ({d.dtype}); expected a float array of metres ({hint})")
+    if kind != "f":
+        what_is = {"b": "a boolean array (a mask?)", "c": "complex depth"}.get(kind, f"a {d.dtype} array")
+        raise ValueError(f"{what}: {what_is}; expected a real float array of metres")
+    while d.ndim > 2 and d.shape[0] == 1:
+        d = d[0]
+    want = None if shape is None else (int(shape[0]), int(shape[1]))
+    if d.ndim != 2 or (want is not None and d.shape != want):
+        size = "(H, W)" if want is None else str(want)
+        image = "" if want is None else f" (the image is {want[1]}x{want[0]})"
+        raise ValueError(f"{what}: expected an {size} depth map in metres, got {d.dtype} shape {d.shape}{image}")
+    finite = np.isfinite(d)
+    far = finite & (d > MAX_DEPTH_M)  # before the cast: float64 1e300 would become inf (no depth) in float32
+    if far.any():
+        med = float(np.median(d[finite & (d > 0)]))
+        raise ValueError(
+            f"{what}: depths up to {float(d[far].max()):g} m ({int(far.sum())} pixels beyond {MAX_DEPTH_M:g} m, the "
+            f"farthest a depth map may hold; median {med:g}); expected metres: millimetres (divide by 1000) or "
+            "centimetres (by 100)?"
+        )
+    out = d.astype(np.float32)  # a copy: the caller's array is left as it was
+    out[~finite | (d < 0)] = 0.0
+    return out
+
+
 def read_depth_array(path: str | os.PathLike[str], shape: tuple[int, int] | None = None) -> np.ndarray:
-    """A precomputed depth map (``.npy``, metres) as ``(H, W) float32``; non-finite values become 0.
+    """A precomputed depth map (``.npy``, metres) as ``(H, W) float32``, checked by :func:`check_depth`
+    (non-finite and negative values become 0).
 
     The official pipeline saves the depth head's raw output, shape ``(1, 1, H, W)``; leading
     singleton axes are squeezed. ``shape``, if given, is the image's ``(H, W)`` and must match.
 
     Raises:
         FileNotFoundError: no such file.
-        ValueError: not a numeric ``.npy`` (pickled objects are refused) or the wrong shape.
+        ValueError: not a ``.npy`` whose header matches its size (:func:`read_npy`; pickled objects are refused),
+            or not a depth map (:func:`check_depth`: the dtype, the shape, the range).
     """
-    path = Path(path)
-    expected = "a monocular depth map .npy, (H, W) or (1, 1, H, W) metres"
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no such file (expected {expected})")
-    try:
-        a = np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError) as e:
-        raise ValueError(f"{path}: not a readable .npy ({type(e).__name__}: {e}; expected {expected})") from e
-    if not isinstance(a, np.ndarray) or not np.issubdtype(a.dtype, np.number):
-        raise ValueError(f"{path}: expected {expected}, got a {getattr(a, 'dtype', type(a))} array")
-    while a.ndim > 2 and a.shape[0] == 1:
-        a = a[0]
-    if a.ndim != 2:
-        raise ValueError(f"{path}: expected {expected}, got shape {a.shape}")
-    if shape is not None and tuple(a.shape) != tuple(shape):
-        raise ValueError(f"{path}: depth map is {a.shape[1]}x{a.shape[0]} but the image is {shape[1]}x{shape[0]}")
-    a = a.astype(np.float32)
-    a[~np.isfinite(a) | (a < 0)] = 0.0
-    return a
+    raw = read_npy(path, "a monocular depth map .npy, (H, W) or (1, 1, H, W) float metres")
+    return check_depth(raw, str(path), shape)

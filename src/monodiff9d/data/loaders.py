@@ -67,7 +67,7 @@ from monodiff9d.data.samples import (
     normalize_rgb,
     object_labels,
 )
-from monodiff9d.data.sources import DepthSource, Detection, MaskSource, SensorDepth
+from monodiff9d.data.sources import DepthSource, Detection, MaskSource, SensorDepth, frame_depth
 from monodiff9d.geometry.camera import Intrinsics
 
 DEFAULT_SAMPLE = SampleConfig()
@@ -245,7 +245,7 @@ class TrainingDataset(Dataset):
             return gt, None, None, None, None
         rgb = ref.read_color()
         intr = ref.read_intrinsics()
-        return gt, rgb, intr, ref.read_instance_map(), self.depth(ref, rgb, intr)
+        return gt, rgb, intr, ref.read_instance_map(), frame_depth(self.depth, ref, rgb, intr)
 
 
 class MixedDataset(Dataset):
@@ -459,7 +459,8 @@ class TestDataset(Dataset):
         rgb = ref.read_color()
         intr = ref.read_intrinsics()
         dets = self.masks(ref, rgb)
-        depth = self.depth(ref, rgb, intr) if dets else None  # no depth estimate for a frame without objects
+        # no depth estimate for a frame without objects
+        depth = frame_depth(self.depth, ref, rgb, intr) if dets else None
         return frame_samples(ref.key, rgb, intr, dets, depth, self.sample, self.seed, int(index), gt, self.masks.name)
 
 

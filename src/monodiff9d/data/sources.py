@@ -30,7 +30,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from monodiff9d.data.codecs import read_depth_array
+from monodiff9d.data.codecs import check_depth, read_depth_array
 from monodiff9d.data.frames import FrameRef
 from monodiff9d.data.nocs import Detections, NocsFrameRef, mrcnn_dir, read_mrcnn, read_segmentation, results_path
 from monodiff9d.geometry.camera import Intrinsics
@@ -71,6 +71,14 @@ class DepthSource(Protocol):
     name: str
 
     def __call__(self, ref: FrameRef, rgb: np.ndarray, intrinsics: Intrinsics) -> np.ndarray: ...
+
+
+def frame_depth(source: DepthSource, ref: FrameRef, rgb: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
+    """``source``'s depth of frame ``ref`` through :func:`~monodiff9d.data.codecs.check_depth`: any source (one
+    of the Python API's too) gives float32 metres of the image's size in a plausible range, or an error naming it
+    and the frame."""
+    name = getattr(source, "name", type(source).__name__)
+    return check_depth(source(ref, rgb, intrinsics), f"depth {name} on {ref.key}", rgb.shape[:2])
 
 
 def check_mask_shape(mask_shape: tuple[int, ...], rgb: np.ndarray, what: str) -> None:

@@ -2,8 +2,9 @@
 
 * :class:`DepthEstimator`: ``estimator(image, intrinsics) -> depth``, with ``image`` an
   ``(H, W, 3) uint8`` RGB array and ``depth`` an ``(H, W)`` float array of metres along the optical
-  axis (0 or non-finite = no estimate). ``name`` identifies the model (e.g. ``"dinov2-vitl14-nyu"``,
-  the depth behind the paper's numbers) and ``metadata`` describes it (weights, input size, ...).
+  axis (0 or non-finite = no estimate; :func:`check_depth_output` checks it). ``name`` identifies the model
+  (e.g. ``"dinov2-vitl14-nyu"``, the depth behind the paper's numbers) and ``metadata`` describes it (weights,
+  input size, ...).
 * :class:`Segmenter`: ``segmenter(image) -> list[Instance]``, one :class:`Instance` per detected
   object with its NOCS category, score, ``(H, W)`` bool mask and ``(y1, x1, y2, x2)`` box.
 
@@ -19,6 +20,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from monodiff9d.data.categories import category
+from monodiff9d.data.codecs import check_depth
 from monodiff9d.data.samples import mask_box
 from monodiff9d.geometry.camera import Intrinsics
 
@@ -82,15 +84,8 @@ class Segmenter(Protocol):
 
 
 def check_depth_output(depth: Any, image_shape: tuple[int, ...], source: str) -> np.ndarray:
-    """Validate a depth estimate against its image: ``(H, W)`` numeric -> float32 metres with
-    non-finite and negative values set to 0 (no depth). ``source`` names the estimator in errors."""
-    d = np.asarray(depth)
-    while d.ndim > 2 and d.shape[0] == 1:
-        d = d[0]
-    if d.ndim != 2 or tuple(d.shape) != tuple(image_shape[:2]) or not np.issubdtype(d.dtype, np.number):
-        raise ValueError(
-            f"{source}: expected an {tuple(image_shape[:2])} depth map in metres, got {d.dtype} shape {d.shape}"
-        )
-    d = d.astype(np.float32)
-    d[~np.isfinite(d) | (d < 0)] = 0.0
-    return d
+    """Validate a depth estimate against its image: an ``(H, W)`` real float array of metres -> float32 with
+    non-finite and negative values set to 0 (no depth); integers, complex numbers and depths beyond
+    :data:`~monodiff9d.data.codecs.MAX_DEPTH_M` are refused. ``source`` names the estimator (or argument) in
+    errors. The check is :func:`monodiff9d.data.codecs.check_depth`, the one every depth map goes through."""
+    return check_depth(depth, source, tuple(image_shape[:2]))

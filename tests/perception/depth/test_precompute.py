@@ -187,6 +187,31 @@ def test_batches_and_failures(root):
     assert (stop.done, stop.failed) == (1, 1) and "more than 0" in stop.stopped
 
 
+def test_estimates_and_files_of_the_wrong_kind_are_refused(root):
+    # An estimator in millimetres (integers) fails each frame with the depth check's reason; nothing is written.
+    frames = split_frames(root)
+
+    class Millimetres:
+        name = "mm"
+
+        def __call__(self, ref, rgb, intrinsics):
+            return np.round(ref.read_sensor_depth() * 1000).astype(np.uint16)
+
+    s = precompute_depth(frames, Millimetres(), suffix="mm_depth.npy")
+    assert (s.done, s.failed) == (0, 4) and "integer depth (uint16)" in s.failures[0][1]
+    assert outputs(root, "mm_depth.npy") == []
+    # A complete-looking file that every read would refuse (integers, or a header that overstates the data) is
+    # not complete: the next run redoes it.
+    path = frames[0].side_file("sensor_depth.npy")
+    np.save(path, np.ones((4, 4), np.int64))
+    assert not output_complete(path)
+    np.save(path, np.ones((4, 4), np.float32))
+    assert output_complete(path) and output_complete(path, "full")
+    raw = path.read_bytes()
+    path.write_bytes(raw.replace(b"(4, 4)", b"(4, 8)"))
+    assert not output_complete(path) and not output_complete(path, "full")
+
+
 def test_cli_runs_and_names_the_estimator(root, capsys):
     assert main(["depth", "precompute", str(root), "--estimator", "simulated-lvm", "--no-progress"]) == 0
     out = capsys.readouterr().out

@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from monodiff9d.data.frames import BACKGROUND_ID, FrameRef
-from monodiff9d.data.sources import DepthSource
-from monodiff9d.perception.base import DepthEstimator
+from monodiff9d.data.sources import DepthSource, frame_depth
+from monodiff9d.perception.base import DepthEstimator, check_depth_output
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,7 @@ def object_depth_error(
     n_frames = 0
     for ref in frames:
         rgb = ref.read_color()
-        est = np.asarray(source(ref, rgb, ref.read_intrinsics()), dtype=np.float64)
+        est = frame_depth(source, ref, rgb, ref.read_intrinsics()).astype(np.float64)  # the one depth check
         gt_depth = ref.read_sensor_depth().astype(np.float64)
         gt = ref.read_ground_truth(model_extents)
         imap = ref.read_instance_map()
@@ -166,7 +166,9 @@ def evaluate_depth(
     for ref in frames:
         rgb = ref.read_color()
         gt = ref.read_sensor_depth().astype(np.float64)
-        est = np.asarray(estimator(rgb, ref.read_intrinsics()), dtype=np.float64)
+        name = getattr(estimator, "name", "estimator")
+        est = check_depth_output(estimator(rgb, ref.read_intrinsics()), rgb.shape, f"{name} on {ref.key}")
+        est = est.astype(np.float64)
         if est.shape != gt.shape:
             raise ValueError(f"{ref.key}: the estimate is {est.shape} but the sensor depth is {gt.shape}")
         valid = (gt > 0) & np.isfinite(gt) & (est > 0) & np.isfinite(est)

@@ -10,7 +10,7 @@ dataset source such as ``simulated-lvm``) over the frames of NOCS-layout splits 
   an interruption (Ctrl-C, an exception; SIGTERM too under the CLI, which turns it into the same exception)
   leaves no half-written file. A process killed outright (SIGKILL) may leave a hidden ``.<name>.*.tmp``
   beside the image, never a wrong ``<name>``.
-* Resumable: frames whose file exists and is a complete ``.npy`` of a 2-D numeric array are skipped
+* Resumable: frames whose file exists and is a complete ``.npy`` of a 2-D float array are skipped
   (``verify="header"`` checks the header and the file size, ``"full"`` loads the array); anything else
   (truncated, corrupt) is redone. ``overwrite=True`` (the CLI's ``--force``) redoes everything.
 * Shardable: shard ``(i, n)`` takes frames ``i, i + n, ...`` of the list; under ``torchrun`` (``RANK`` and
@@ -40,7 +40,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from monodiff9d.data.codecs import read_depth_array
+from monodiff9d.data.codecs import read_depth_array, read_npy_header
 from monodiff9d.data.frames import FrameRef
 from monodiff9d.data.nocs import NocsFrameRef, NocsRoot
 from monodiff9d.data.sources import DINOV2_DEPTH, DepthFile, DepthSource
@@ -151,25 +151,10 @@ def split_frames(
     return frames
 
 
-def _npy_header(path: Path) -> tuple[tuple[int, ...], np.dtype, int] | None:
-    """Shape, dtype and data offset of a ``.npy`` file, or None if its header is unreadable."""
-    try:
-        with open(path, "rb") as f:
-            version = np.lib.format.read_magic(f)
-            if version == (1, 0):
-                shape, _, dtype = np.lib.format.read_array_header_1_0(f)
-            elif version == (2, 0):
-                shape, _, dtype = np.lib.format.read_array_header_2_0(f)
-            else:
-                return None
-            return tuple(shape), np.dtype(dtype), f.tell()
-    except (OSError, ValueError, EOFError, SyntaxError, TypeError):
-        return None
-
-
 def output_complete(path: str | os.PathLike[str], verify: Verify = "header") -> bool:
-    """True when ``path`` is a complete depth ``.npy``: a readable header of a numeric array that squeezes to
-    2-D, and exactly the bytes the header promises (``"header"``), or loadable as a depth map (``"full"``)."""
+    """True when ``path`` is a complete depth ``.npy``: a readable header of a float array that squeezes to 2-D,
+    and exactly the bytes the header promises (``"header"``), or loadable as a depth map (``"full"``: the dtype, the
+    shape and the range of :func:`~monodiff9d.data.codecs.check_depth`, which every read applies)."""
     path = Path(path)
     if not path.is_file():
         return False
@@ -181,11 +166,11 @@ def output_complete(path: str | os.PathLike[str], verify: Verify = "header") -> 
         return True
     if verify != "header":
         raise ValueError(f"verify: expected 'header' or 'full', got {verify!r}")
-    head = _npy_header(path)
-    if head is None:
+    try:
+        shape, dtype, _, offset = read_npy_header(path)
+    except (OSError, ValueError):
         return False
-    shape, dtype, offset = head
-    if dtype.hasobject or not np.issubdtype(dtype, np.number):
+    if dtype.kind != "f":  # what check_depth refuses on every read (an integer or object array is redone)
         return False
     dims = list(shape)
     while len(dims) > 2 and dims[0] == 1:

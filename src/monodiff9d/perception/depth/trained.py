@@ -49,6 +49,7 @@ from torch import nn
 
 import monodiff9d
 from monodiff9d.config_check import check_types
+from monodiff9d.data.codecs import MAX_DEPTH_M
 from monodiff9d.devices import resolve_device
 from monodiff9d.geometry.camera import Intrinsics
 from monodiff9d.io import atomic_torch_save, safe_torch_load
@@ -127,8 +128,12 @@ class DepthNetConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 32):
                 raise ValueError(f"net.{name}: expected an integer >= 32 (five stride-2 levels), got {v!r}")
-        if not 0 < self.min_depth < self.max_depth:
-            raise ValueError(f"net: expected 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
+        # MAX_DEPTH_M: every depth map is refused beyond it, so a network trained to predict farther could not be used
+        if not 0 < self.min_depth < self.max_depth <= MAX_DEPTH_M:
+            raise ValueError(
+                f"net: expected 0 < min_depth < max_depth <= {MAX_DEPTH_M:g} (metres), got {self.min_depth}, "
+                f"{self.max_depth}"
+            )
         if not (math.isfinite(self.focal_px) and self.focal_px > 0):
             raise ValueError(f"net.focal_px: expected a positive focal length in pixels, got {self.focal_px}")
 
