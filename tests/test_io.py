@@ -199,3 +199,42 @@ def test_read_yaml_config_applies_dotted_overrides_and_names_the_file(tmp_path):
     path.write_text("- 1\n- 2\n")
     with pytest.raises(ValueError, match="expected a mapping at the top level, got list"):
         read_yaml_config(path)
+
+
+def test_expanded_size_counts_every_reference():
+    from monodiff9d.io import _expanded_bytes
+
+    a = np.zeros(10)  # 80 bytes
+    value = {"a": [a] * 3, "b": "xyz", "c": [True, 1, 2.0, 1j, None]}
+    # keys 3 + three references to a 3 * 80 + 'xyz' 3 + bool 1, int 8, float 8, complex 16, None 8
+    assert _expanded_bytes(value, 10**9) == 3 + 240 + 3 + 41
+    cycle: list = [a]
+    cycle.append(cycle)
+    assert _expanded_bytes(cycle, 10**9) == 80  # the cycle closes at 0
+    nested = [[a] * 1000] * 1000  # two lists, walked once each: 10^6 references
+    assert _expanded_bytes(nested, 10**12) == 80 * 10**6
+    assert _expanded_bytes(nested, 10**5) > 10**5  # stops at the first total above the limit
+
+
+def test_shared_references_cannot_expand_past_the_file(real275_dir, tmp_path):
+    mrcnn = load_pickle(real275_dir / "mrcnn_results/real_test/results_test_scene_4_0004.pkl")
+    mask = np.ascontiguousarray(mrcnn["masks"][..., 0])  # one real (480, 640) mask, 307200 bytes
+    # a million references to it: a 0.3 MB file that np.asarray would turn into 307 GB
+    path = tmp_path / "m.pkl"
+    save_pickle(path, {**mrcnn, "masks": [[mask] * 1000] * 1000})
+    assert path.stat().st_size < 400_000
+    with pytest.raises(
+        UnsafePickleError,
+        match=r"m\.pkl: refusing a pickle whose shared references expand to more "
+        r"than \d+ bytes \(\d+ found so far\), more than a \d+-byte data pickle can hold",
+    ):
+        load_pickle(path)
+    # A shared string is counted per reference too; a few references (as real files make: keys, dtypes) load.
+    with pytest.raises(UnsafePickleError, match="shared references"):
+        loads_pickle(pickle.dumps(["x" * 10_000] * 10_000, protocol=4), source="s.pkl")
+    few = loads_pickle(pickle.dumps({"masks": [mask] * 4, "k": [{"id": 1}] * 100}, protocol=4))
+    assert len(few["masks"]) == 4 and few["masks"][0].shape == (480, 640)
+    cycle: list = [1]
+    cycle.append(cycle)
+    loaded = loads_pickle(pickle.dumps(cycle, protocol=4))
+    assert loaded[1] is loaded

@@ -236,6 +236,73 @@ class _RestrictedUnpickler(pickle._Unpickler):  # type: ignore[name-defined]  # 
     dispatch[pickle.BUILD[0]] = load_build
 
 
+def _expanded_bytes(root: Any, limit: int) -> int:
+    """The bytes ``root`` takes with every shared reference copied out, as ``np.asarray`` copies them, or the first
+    total found above ``limit``.
+
+    The unpickler's budget counts each object once, but a pickle refers to an object it already built with a
+    2-byte memo reference: a list of a million references to one real mask is a small file that ``np.asarray``
+    turns into ``10^6 x 480 x 640`` bytes. Here an object counts each time it is referenced: an array its bytes,
+    a number what numpy would store for it (1 byte for a bool, 8 otherwise, 16 for a complex), a string its
+    length, a container the sum of its items (keys and values of a dict, the elements of an object array). Each
+    distinct object is walked once (its total is memoised), so the cost is linear in the pickle's size; a
+    reference cycle (no data pickle has one) counts as 0 where it closes.
+    """
+    sizes: dict[int, int] = {}
+    stack: list[tuple[Any, bool]] = [(root, False)]
+
+    def items(obj: Any) -> Any:
+        if isinstance(obj, dict):
+            return [*obj.keys(), *obj.values()]
+        if isinstance(obj, np.ndarray):
+            return obj.ravel().tolist() if obj.dtype.hasobject else ()
+        return obj
+
+    while stack:
+        obj, done = stack.pop()
+        key = id(obj)
+        if done:
+            total = sum(sizes[id(c)] for c in items(obj))
+            sizes[key] = total
+            if total > limit:
+                return total
+            continue
+        if key in sizes:
+            continue
+        if isinstance(obj, (list, tuple, set, frozenset, dict)) or (
+            isinstance(obj, np.ndarray) and obj.dtype.hasobject
+        ):
+            sizes[key] = 0  # while its items are walked: a cycle back to it adds nothing
+            stack.append((obj, True))
+            stack.extend((c, False) for c in items(obj) if id(c) not in sizes)
+        elif isinstance(obj, (np.ndarray, np.generic)):
+            sizes[key] = obj.nbytes
+        elif isinstance(obj, (str, bytes, bytearray)):
+            sizes[key] = len(obj)
+        elif isinstance(obj, bool):
+            sizes[key] = 1
+        elif isinstance(obj, complex):
+            sizes[key] = 16
+        else:  # int, float, None, slice, dtype: one numpy item
+            sizes[key] = 8
+        if sizes[key] > limit:
+            return sizes[key]
+    return sizes[id(root)]
+
+
+def _check_expansion(obj: Any, source: str, size: int) -> None:
+    """Refuse a loaded pickle whose shared references expand beyond what its size can hold (the unpickler's bound,
+    :data:`ALLOC_FACTOR` times the size plus :data:`ALLOC_SLACK`), before any caller copies them out."""
+    cap = ALLOC_FACTOR * size + ALLOC_SLACK
+    total = _expanded_bytes(obj, cap)
+    if total > cap:
+        raise UnsafePickleError(
+            f"{source}: refusing a pickle whose shared references expand to more than {cap} bytes ({total} found "
+            f"so far), more than a {size}-byte data pickle can hold; expected numpy arrays and builtins, each "
+            "written out"
+        )
+
+
 def load_pickle(path: str | os.PathLike[str]) -> Any:
     """Load a data pickle safely (numpy and builtin types only, allocations bounded by the file's size).
 
@@ -260,7 +327,9 @@ def loads_pickle(data: bytes, source: str = "<bytes>") -> Any:
     ``RecursionError``, ...) is a ``ValueError`` naming ``source``; refusals are :class:`UnsafePickleError`.
     """
     try:
-        return _RestrictedUnpickler(io.BytesIO(data), source, len(data)).load()
+        obj = _RestrictedUnpickler(io.BytesIO(data), source, len(data)).load()
+        _check_expansion(obj, source, len(data))
+        return obj
     except UnsafePickleError:
         raise
     except Exception as e:  # whatever a corrupt or hostile file makes the unpickler raise

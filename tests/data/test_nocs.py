@@ -13,6 +13,7 @@ from monodiff9d.data.nocs import (
     model_extents,
     mrcnn_dir,
     nocs_frames,
+    read_detections,
     read_label,
     read_model_points,
     read_mrcnn,
@@ -137,6 +138,59 @@ def test_mrcnn_results(real275_dir):
     assert len(det) == 6 and det.masks.shape == (6, 480, 640) and det.masks.dtype == bool
     assert det.class_ids.tolist() == [3, 1, 6, 1, 4, 4]
     np.testing.assert_array_equal(det.boxes[0], [195, 432, 258, 519])
+
+
+MRCNN = "mrcnn_results/real_test/results_test_scene_4_0004.pkl"
+
+
+@pytest.mark.parametrize(
+    ("key", "row", "value", "message"),
+    [
+        ("class_ids", 1, 9, r"'class_ids' row 1 holds 9; expected a NOCS class id 1\.\.6"),
+        ("class_ids", 4, 0, r"'class_ids' row 4 holds 0; expected a NOCS class id 1\.\.6"),
+        ("class_ids", 2, 1.5, r"'class_ids' row 2 holds 1\.5; expected a NOCS class id"),
+        ("scores", 1, np.nan, r"'scores' row 1 holds nan; expected a finite detection score"),
+        ("scores", 5, np.inf, r"'scores' row 5 holds inf"),
+        ("rois", 3, np.nan, r"'rois' row 3 holds \[nan, .*\]; expected whole-number pixels"),
+    ],
+)
+def test_detection_rows_are_checked(real275_dir, tmp_path, key, row, value, message):
+    d = load_pickle(real275_dir / MRCNN)
+    d[key] = d[key].astype(np.float64) if isinstance(value, float) else d[key].copy()
+    d[key][row] = value
+    path = tmp_path / "results_x.pkl"
+    save_pickle(path, d)
+    for reader in (read_mrcnn, read_detections):
+        with pytest.raises(ValueError, match=r"results_x\.pkl: " + message):
+            reader(path)
+
+
+def test_read_detections_tells_the_layouts_apart(real275_dir, tmp_path):
+    det = read_detections(real275_dir / MRCNN)
+    assert det.class_ids.tolist() == [3, 1, 6, 1, 4, 4] and det.masks.shape == (6, 480, 640)
+    save_pickle(
+        tmp_path / "seg.pkl",
+        {
+            "pred_class_ids": det.class_ids,
+            "pred_bboxes": det.boxes,
+            "pred_scores": np.array([0.9, 0.8, 0.7, 0.6, 0.5, np.nan]),
+            "pred_masks": np.moveaxis(det.masks, 0, 2),
+        },
+    )
+    # its own error, not the Mask R-CNN layout's "missing keys"
+    with pytest.raises(ValueError, match=r"seg\.pkl: 'pred_scores' row 5 holds nan"):
+        read_detections(tmp_path / "seg.pkl")
+    save_pickle(tmp_path / "strings.pkl", {**load_pickle(real275_dir / MRCNN), "scores": ["high"] * 6})
+    with pytest.raises(ValueError, match=r"strings\.pkl: 'scores' is not numeric"):
+        read_detections(tmp_path / "strings.pkl")
+
+
+def test_a_mask_pickle_bomb_is_refused_before_any_copy(real275_dir, tmp_path):
+    d = load_pickle(real275_dir / MRCNN)
+    d["masks"] = [[d["masks"][..., 0]] * 1000] * 1000  # 307 GB once np.asarray copies every reference
+    save_pickle(tmp_path / "bomb.pkl", d)
+    with pytest.raises(ValueError, match=r"bomb\.pkl: refusing a pickle whose shared references expand"):
+        read_mrcnn(tmp_path / "bomb.pkl")
 
 
 def test_segmentation_and_gts_results(real275_dir, tmp_path):

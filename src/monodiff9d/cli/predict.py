@@ -209,17 +209,14 @@ def camera_for(args: argparse.Namespace, image_hw: tuple[int, int], what: str):
 
 def read_masks(args: argparse.Namespace, image: Path, shape: tuple[int, int]):
     """--masks: the instances of the single image."""
-    from monodiff9d.data.nocs import read_mrcnn, read_segmentation
+    from monodiff9d.data.nocs import read_detections
     from monodiff9d.perception.base import Instance
 
     path = Path(args.masks)
     if not path.is_file():
         raise FileNotFoundError(f"--masks {path}: no such file")
     if path.suffix == ".pkl":
-        try:
-            dets = read_mrcnn(path)
-        except (KeyError, ValueError):
-            dets = read_segmentation(path)
+        dets = read_detections(path)
         if dets.masks.shape[1:] != tuple(shape):
             raise ValueError(f"--masks {path}: masks are {dets.masks.shape[1:]} but {image} is {tuple(shape)}")
         return [

@@ -465,10 +465,8 @@ def _inspect_nocs(
         if path.is_file():
             r.detection = True
             det = r.read(path, read_mrcnn, path)
-            if det is not None:
+            if det is not None:  # read_mrcnn refuses class ids outside 1..6 (an error naming the row)
                 r.shape(path, det.masks.shape[1:])
-                if len(det) and (det.class_ids.min() < 1 or det.class_ids.max() > 6):
-                    r.errors.append(f"{path}: class ids {sorted(set(det.class_ids.tolist()))} outside 1..6")
     if not r.check_shapes():
         imap = None  # ids and boxes cannot be compared across sizes
     meta_path = ref.side_file("meta.txt")

@@ -410,7 +410,32 @@ class Detections:
         return int(self.class_ids.shape[0])
 
 
+# The keys (class ids, boxes, scores, masks) of the two detection layouts.
+_MRCNN_KEYS = ("class_ids", "rois", "scores", ("masks",))
+_SEGMENTATION_KEYS = ("pred_class_ids", "pred_bboxes", "pred_scores", ("pred_masks", "pred_mask"))
+
+
+def _numeric(d: Mapping, key: str, src: str) -> np.ndarray:
+    """``d[key]`` as a float64 array (a pickle's lists too; their size is bounded by :func:`load_pickle`)."""
+    try:
+        a = np.asarray(d[key])
+        if a.dtype.kind not in "biuf":
+            raise TypeError(f"{a.dtype} values")
+        return a.astype(np.float64)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{src}: '{key}' is not numeric ({e})") from None
+
+
+def _bad_row(src: str, d: Mapping, key: str, bad: np.ndarray, expected: str) -> ValueError:
+    """The error naming the first row of ``d[key]`` that ``bad`` marks, shown as the file holds it."""
+    i = int(np.argmax(bad.reshape(len(bad), -1).any(axis=1)))
+    row = np.asarray(d[key]).reshape(bad.shape)[i]
+    return ValueError(f"{src}: '{key}' row {i} holds {row.tolist()}; expected {expected}")
+
+
 def _detections(d: Any, keys: tuple[str, str, str, tuple[str, ...]], src: str) -> Detections:
+    """Detections of a results dict, each key checked (class ids 1..6, finite scores, whole-number boxes) with the
+    file, key and row named; the masks are ``(H, W, N)``."""
     if not isinstance(d, Mapping):
         raise ValueError(f"{src}: expected a dict of detections, got {type(d).__name__}")
     k_cls, k_box, k_score, k_masks = keys
@@ -418,31 +443,59 @@ def _detections(d: Any, keys: tuple[str, str, str, tuple[str, ...]], src: str) -
     missing = [k for k in (k_cls, k_box, k_score) if k not in d] + ([] if mask_key else [" or ".join(k_masks)])
     if missing:
         raise ValueError(f"{src}: missing keys {missing} (expected {k_cls}, {k_box}, {k_score}, {k_masks[0]})")
-    cls = np.asarray(d[k_cls], dtype=np.int64).reshape(-1)
+    cls = _numeric(d, k_cls, src).reshape(-1)
     N = cls.shape[0]
-    scores = np.asarray(d[k_score], dtype=np.float64).reshape(-1)
-    boxes = np.asarray(d[k_box], dtype=np.int64).reshape(-1, 4) if N else np.zeros((0, 4), np.int64)
+    scores = _numeric(d, k_score, src).reshape(-1)
+    boxes = _numeric(d, k_box, src).reshape(-1, 4) if N else np.zeros((0, 4))
+    if scores.shape[0] != N or boxes.shape[0] != N:
+        raise ValueError(f"{src}: {N} class ids but {scores.shape[0]} scores and {boxes.shape[0]} boxes")
+    # Checked as floats: a cast to int would truncate 1.7 to 1 and turn NaN into a huge number.
+    bad = ~np.isfinite(cls) | (cls != np.round(cls)) | (cls < 1) | (cls > 6)
+    if bad.any():
+        raise _bad_row(src, d, k_cls, bad, "a NOCS class id 1..6 (bottle, bowl, camera, can, laptop, mug)")
+    bad = ~np.isfinite(scores)
+    if bad.any():
+        raise _bad_row(src, d, k_score, bad, "a finite detection score")
+    bad = ~np.isfinite(boxes) | (boxes != np.round(boxes))
+    if bad.any():
+        raise _bad_row(src, d, k_box, bad, "whole-number pixels (y1, x1, y2, x2)")
     masks = np.asarray(d[mask_key])
     if masks.ndim == 2 and N == 1:
         masks = masks[:, :, None]
     if masks.ndim != 3 or (N and masks.shape[2] != N):
         raise ValueError(f"{src}: {mask_key}: expected (H, W, {N}) masks, got shape {masks.shape}")
-    if scores.shape[0] != N or boxes.shape[0] != N:
-        raise ValueError(f"{src}: {N} class ids but {scores.shape[0]} scores and {boxes.shape[0]} boxes")
-    return Detections(cls, scores, boxes, np.ascontiguousarray(np.moveaxis(masks.astype(bool), 2, 0)), src)
+    return Detections(
+        cls.astype(np.int64),
+        scores,
+        boxes.astype(np.int64),
+        np.ascontiguousarray(np.moveaxis(masks.astype(bool), 2, 0)),
+        src,
+    )
 
 
 def read_mrcnn(path: str | os.PathLike[str]) -> Detections:
-    """A NOCS Mask R-CNN results pickle (``rois``, ``class_ids``, ``scores``, ``masks`` (H, W, N) bool)."""
-    return _detections(load_pickle(path), ("class_ids", "rois", "scores", ("masks",)), str(path))
+    """A NOCS Mask R-CNN results pickle (``rois``, ``class_ids``, ``scores``, ``masks`` (H, W, N) bool).
+
+    Read with :func:`~monodiff9d.io.load_pickle` (no code runs; what the pickle may expand to is bounded by its
+    size, so a list of a million references to one mask is refused before any copy). Raises ``ValueError`` naming
+    the file, the key and the row: a class id outside 1..6, a non-finite score, a box that is not whole pixels,
+    masks that are not ``(H, W, N)``."""
+    return _detections(load_pickle(path), _MRCNN_KEYS, str(path))
 
 
 def read_segmentation(path: str | os.PathLike[str]) -> Detections:
     """A DPDN-style ``segmentation_results`` pickle (``pred_class_ids``, ``pred_bboxes``,
     ``pred_scores``, ``pred_masks`` or ``pred_mask`` (H, W, N))."""
-    return _detections(
-        load_pickle(path), ("pred_class_ids", "pred_bboxes", "pred_scores", ("pred_masks", "pred_mask")), str(path)
-    )
+    return _detections(load_pickle(path), _SEGMENTATION_KEYS, str(path))
+
+
+def read_detections(path: str | os.PathLike[str]) -> Detections:
+    """Either layout, told apart by its keys: a Mask R-CNN pickle (``class_ids``, :func:`read_mrcnn`) or a
+    segmentation results one (``pred_class_ids``, :func:`read_segmentation`). The file is loaded once, so its
+    errors (a class id outside 1..6, a refused pickle) are its own, not those of the other layout."""
+    d = load_pickle(path)
+    segmentation = isinstance(d, Mapping) and "pred_class_ids" in d and "class_ids" not in d
+    return _detections(d, _SEGMENTATION_KEYS if segmentation else _MRCNN_KEYS, str(path))
 
 
 def results_name(ref: NocsFrameRef) -> str:
