@@ -92,6 +92,22 @@ def inputs(real275_dir, tiny_weights, tmp_path_factory) -> Inputs:
     (root / "foreign").mkdir()
     (root / "foreign" / "thesis.tex").write_text("precious\n")
     (root / "a_file").write_text("x\n")
+    # depth arrays, bounded reads, images (data): each a real file damaged the way users damage them
+    depth_mm = np.asarray(Image.open(depth)).astype(np.int64)  # the sensor's integer millimetres as an array
+    np.save(root / "depth_mm.npy", depth_mm)
+    np.save(root / "depth_1e30.npy", np.full((480, 640), 1e30, np.float32))
+    _npy_with_shape(root / "depth_160gb.npy", (depth_mm / 1000).astype(np.float32), (200_000, 200_000))
+    masks = np.moveaxis(np.asarray(good["masks"]), 2, 0)
+    # a million references to one real mask: a 0.3 MB pickle that np.asarray would expand to 307 GB
+    bomb = {**good, "masks": [[masks[0]] * 1000] * 1000}
+    with (root / "masks_bomb.pkl").open("wb") as f:
+        pickle.dump(bomb, f, protocol=4)
+    for name, key, value in (("masks_class9.pkl", "class_ids", 9), ("masks_nan_score.pkl", "scores", np.nan)):
+        bad = {k: np.array(v, copy=True) for k, v in good.items()}
+        bad[key][1] = value
+        with (root / name).open("wb") as f:
+            pickle.dump(bad, f, protocol=4)
+    (root / "bomb.png").write_bytes(_png_with_size(raw, 20_000, 20_000))
     return Inputs(root, color, depth, mrcnn, tiny_weights, root / "res_ok", real275_dir, pwned)
 
 
@@ -99,6 +115,23 @@ def _load(path: Path) -> dict:
     from monodiff9d.io import load_pickle
 
     return dict(load_pickle(path))
+
+
+def _npy_with_shape(path: Path, data: np.ndarray, shape: tuple[int, ...]) -> None:
+    """A real array's .npy whose header claims ``shape`` (the data stays as it was: far fewer bytes)."""
+    with path.open("wb") as f:
+        np.lib.format.write_array_header_1_0(f, {"descr": data.dtype.str, "fortran_order": False, "shape": shape})
+        f.write(data.tobytes())
+
+
+def _png_with_size(png: bytes, width: int, height: int) -> bytes:
+    """A real PNG whose header (IHDR, with its CRC) claims ``width`` x ``height`` pixels: a decompression bomb."""
+    import struct
+    import zlib
+
+    assert png[12:16] == b"IHDR"
+    ihdr = b"IHDR" + struct.pack(">II", width, height) + png[24:29]
+    return png[:12] + ihdr + struct.pack(">I", zlib.crc32(ihdr)) + png[33:]
 
 
 def _results_dict(mrcnn: dict, change: dict) -> dict:
@@ -346,6 +379,52 @@ CASES = [
     Case("demo-missing-image", lambda i, w: ["demo", "--out", w / "d", "--image", w / "n.png"], _s("n.png")),
     Case("demo-missing-config", lambda i, w: ["demo", "--out", w / "d", "--config", w / "c.yaml"], _s("c.yaml")),
     Case("demo-out-foreign", lambda i, w: ["demo", "--out", i.p("foreign")], _s("not a folder monodiff9d wrote")),
+    # --- depth arrays, bounded reads, images (data) ---
+    Case(
+        "predict-depth-integer-millimetres",
+        lambda i, w: [*_predict(i, w)[:6], "--depth-file", i.p("depth_mm.npy"), *_predict(i, w)[8:]],
+        _s("depth_mm.npy: integer depth (int64)"),
+    ),
+    Case(
+        "predict-depth-1e30",
+        lambda i, w: [*_predict(i, w)[:6], "--depth-file", i.p("depth_1e30.npy"), *_predict(i, w)[8:]],
+        _s("depth_1e30.npy: depths up to 1e+30 m"),
+    ),
+    Case(
+        "predict-depth-npy-claims-160gb",
+        lambda i, w: [*_predict(i, w)[:6], "--depth-file", i.p("depth_160gb.npy"), *_predict(i, w)[8:]],
+        _s("depth_160gb.npy: not a readable .npy (the header promises a float32 array of shape (200000, 200000)"),
+    ),
+    Case(
+        "predict-masks-pickle-bomb",
+        lambda i, w: _predict(i, w, "--masks", i.p("masks_bomb.pkl")),
+        _s("masks_bomb.pkl: refusing a pickle whose shared references expand"),
+    ),
+    Case(
+        "predict-image-decompression-bomb",
+        lambda i, w: _predict(i, w, image=i.p("bomb.png")),
+        _s("bomb.png: 400000000 pixels, more than the 89478485"),
+    ),
+    Case(
+        "predict-depth-png-as-image",
+        lambda i, w: _predict(i, w, image=i.depth),
+        lambda i, w: f"{i.depth}: a 16-bit single-channel image (mode 'I;16'): a depth map?",
+    ),
+    Case(
+        "demo-depth-png-as-image",
+        lambda i, w: ["demo", "--out", w / "d", "--image", i.depth],
+        lambda i, w: f"--image {i.depth}: a 16-bit single-channel image",
+    ),
+    Case(
+        "predict-masks-class-9",
+        lambda i, w: _predict(i, w, "--masks", i.p("masks_class9.pkl")),
+        _s("masks_class9.pkl: 'class_ids' row 1 holds 9"),
+    ),
+    Case(
+        "predict-masks-nan-score",
+        lambda i, w: _predict(i, w, "--masks", i.p("masks_nan_score.pkl")),
+        _s("masks_nan_score.pkl: 'scores' row 1 holds nan"),
+    ),
 ]
 
 
