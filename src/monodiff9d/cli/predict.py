@@ -217,17 +217,14 @@ def camera_for(args: argparse.Namespace, image_hw: tuple[int, int], what: str):
 
 def read_masks(args: argparse.Namespace, image: Path, shape: tuple[int, int]):
     """--masks: the instances of the single image."""
-    from monodiff9d.data.nocs import read_mrcnn, read_segmentation
+    from monodiff9d.data.nocs import read_detections
     from monodiff9d.perception.base import Instance
 
     path = Path(args.masks)
     if not path.is_file():
         raise FileNotFoundError(f"--masks {path}: no such file")
     if path.suffix == ".pkl":
-        try:
-            dets = read_mrcnn(path)
-        except (KeyError, ValueError):
-            dets = read_segmentation(path)
+        dets = read_detections(path)
         if dets.masks.shape[1:] != tuple(shape):
             raise ValueError(f"--masks {path}: masks are {dets.masks.shape[1:]} but {image} is {tuple(shape)}")
         return [
@@ -251,13 +248,10 @@ def read_depth_file(path: str, shape: tuple[int, int]):
         return read_depth_array(p, shape)
     if p.suffix.lower() != ".png":
         raise ValueError(f"--depth-file {p}: expected a 16-bit millimetre .png or a metres .npy")
-    from PIL import Image
+    from monodiff9d.data.codecs import open_image
 
-    try:
-        with Image.open(p) as im:
-            mode = im.mode
-    except OSError as e:
-        raise ValueError(f"--depth-file {p}: not a readable PNG ({e})") from e
+    with open_image(p, "--depth-file: a 16-bit single-channel PNG (millimetres)", load=False) as im:
+        mode = im.mode
     if mode not in ("I;16", "I;16B", "I;16L", "I;16N", "I"):
         # An RGB-D camera's depth is one 16-bit channel; a colour PNG here is almost surely the wrong file.
         raise ValueError(f"--depth-file {p}: image mode {mode!r}; expected a 16-bit single-channel PNG (millimetres)")
