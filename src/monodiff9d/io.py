@@ -283,7 +283,9 @@ def atomic_open(path: str | os.PathLike[str]) -> Iterator[BinaryIO]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    # The temporary name must not make a legal name illegal: a long name (200 bytes and more) is shortened in it.
+    stem = path.name if len(os.fsencode(path.name)) < 200 else f"{path.name[:32]}~"
+    fd, tmp = tempfile.mkstemp(prefix=f".{stem}.", suffix=".tmp", dir=path.parent)
     try:
         # mkstemp creates the file 0600; give it the permissions a plain open() would (0666 & ~umask).
         os.fchmod(fd, 0o666 & ~current_umask())

@@ -115,12 +115,12 @@ def run(args: argparse.Namespace) -> int:
     depth_w, seg_w = default_weight("depth"), default_weight("segmenter")  # fail early, naming make weights
     out = Path(args.out)
     data, logs = out / "data", out / "logs"
-    # The demo folder resumes by design (steps whose inputs are unchanged are reused); --force starts over.
-    # Either way it must be a folder monodiff9d wrote, or new or empty.
+    # The demo folder resumes by design (steps whose inputs are unchanged are reused); --force starts over, but
+    # never deletes the demo's own inputs. Either way it must be new or empty, or a folder demo wrote.
     if args.force:
-        claim_output_dir(out, force=True, command="demo")
+        claim_output_dir(out, force=True, command="demo", inputs=[config, image, depth_w, seg_w])
     else:
-        check_output_dir(out, force=True)
+        check_output_dir(out, force=True, command="demo")
         out.mkdir(parents=True, exist_ok=True)
         mark_output_dir(out, "demo")
     t_start = time.perf_counter()

@@ -291,7 +291,7 @@ def _write_outputs(
     from monodiff9d.outputs import staged_output_dir
 
     # The folder holds exactly this run's files: filled beside --out, then put in its place.
-    with staged_output_dir(args.out, force=args.force, command="evaluate") as out:
+    with staged_output_dir(args.out, force=args.force, command="evaluate", inputs=_inputs(args)) as out:
         save_results_dir(out / "results", results)
         for v, res in evals.items():
             write_report(res, out if v == args.iou else out / f"iou_{v}")
@@ -304,6 +304,14 @@ def _write_outputs(
         atomic_write_text(out / "report.md", report)
 
 
+def _inputs(args: argparse.Namespace) -> list:
+    """What the run reads (the data root, the checkpoint, --masks-dir, options naming a file): --force never replaces
+    a folder that holds one of them."""
+    from monodiff9d.outputs import paths_named
+
+    return paths_named(vars(args), exclude=("out",))
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``evaluate``: pose the split's frames, score them under ``--iou`` (and ``legacy``), write ``--out``."""
     from monodiff9d.data.subsets import spread_subset
@@ -313,7 +321,8 @@ def run(args: argparse.Namespace) -> int:
     from monodiff9d.pipeline import MonoDiff9DPipeline
 
     _check_arguments(args)
-    check_output_dir(args.out, force=args.force)  # refuse before the predictions, not after
+    # refuse before the predictions, not after
+    check_output_dir(args.out, force=args.force, command="evaluate", inputs=_inputs(args))
     frames, extents, dataset, sub = _chosen_frames(args)
     loader, masks_kind = _test_loader(args, frames, extents, dataset, sub)
     pipe = MonoDiff9DPipeline.from_pretrained(args.checkpoint, device=args.device)

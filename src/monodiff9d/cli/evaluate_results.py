@@ -44,12 +44,13 @@ def run(args: argparse.Namespace) -> int:
     from monodiff9d.evaluation.metrics import evaluate
     from monodiff9d.evaluation.report import markdown_table, write_report
     from monodiff9d.evaluation.results import load_results_dir
-    from monodiff9d.outputs import check_output_dir, staged_output_dir
+    from monodiff9d.outputs import check_output_dir, paths_named, staged_output_dir
 
     if args.force and not args.out:
         raise ValueError("--force: only with --out")
+    inputs = paths_named(vars(args), exclude=("out",))  # the results folder: --force never replaces one holding it
     if args.out:
-        check_output_dir(args.out, force=args.force)  # before the work, not after
+        check_output_dir(args.out, force=args.force, command="evaluate-results", inputs=inputs)  # before the work
     results = load_results_dir(args.results_dir, pattern=args.pattern, lenient=args.lenient)
     dropped = sum(int(r.extra.get("dropped_predictions", 0)) for r in results) if args.lenient else 0
     t0 = time.perf_counter()
@@ -60,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     if dropped:
         print(f"{dropped} degenerate predictions scored as misses (--lenient)")
     if args.out:
-        with staged_output_dir(args.out, force=args.force, command="evaluate-results") as out:
+        with staged_output_dir(args.out, force=args.force, command="evaluate-results", inputs=inputs) as out:
             paths = write_report(res, out)
         print(f"report written to {args.out}: " + ", ".join(p.name for p in paths.values()))
     return 0

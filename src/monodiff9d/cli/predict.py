@@ -402,12 +402,15 @@ def run(args: argparse.Namespace) -> int:
     """Run ``predict``: the poses of each image with their drawings into ``--out``; returns 0."""
     import torch
 
-    from monodiff9d.outputs import check_output_dir, staged_output_dir
+    from monodiff9d.outputs import check_output_dir, paths_named, staged_output_dir
     from monodiff9d.pipeline import MonoDiff9DPipeline
 
     _check_arguments(args)
     images = find_images(args.inputs)
-    check_output_dir(args.out, force=args.force)  # before loading anything
+    # What the run reads (the images, the checkpoint, depth and mask files, options naming a file): --force never
+    # replaces a folder that holds one of them.
+    inputs = [*images, *paths_named(vars(args), exclude=("out",))]
+    check_output_dir(args.out, force=args.force, command="predict", inputs=inputs)  # before loading anything
     depth, seg, depth_desc, seg_desc = build_backends(args, single=len(images) == 1)
     pipe = MonoDiff9DPipeline.from_pretrained(args.checkpoint, device=args.device, point_seed=args.seed)
     pipe.min_score = args.min_score
@@ -418,7 +421,7 @@ def run(args: argparse.Namespace) -> int:
     # The folder holds exactly this run's files: filled beside --out, put in its place at the end (an
     # error or Ctrl-C leaves the earlier output as it was).
     with (
-        staged_output_dir(out_dir, force=args.force, command="predict") as stage,
+        staged_output_dir(out_dir, force=args.force, command="predict", inputs=inputs) as stage,
         _closing(_progress_bar(args, len(images))) as bar,
     ):
         for path, name in zip(images, output_names(images), strict=True):

@@ -121,6 +121,7 @@ def _run(args: argparse.Namespace) -> int:
 
         from monodiff9d.data.synthetic import Interrupted, SynthConfig, existing_scenes, generate
         from monodiff9d.geometry.camera import CAMERA25
+        from monodiff9d.outputs import check_writer
 
     try:
         config = SynthConfig(
@@ -135,8 +136,11 @@ def _run(args: argparse.Namespace) -> int:
             raise ValueError(f"--workers: expected a positive integer, got {args.workers}")
         if os.path.exists(args.out) and not os.path.isdir(args.out):
             raise ValueError(f"--out {args.out}: exists and is not a folder")
+        # synth completes its own splits in any folder, but never adds a dataset to another command's output: that
+        # command's next --force would delete it with its own files.
+        check_writer(args.out, "synth")
         held = existing_scenes(args.out, config.split)
-    except ValueError as e:
+    except (ValueError, FileExistsError) as e:
         print(f"monodiff9d synth: error: {e}", file=sys.stderr)
         return 2
     if held > config.scenes:
