@@ -121,7 +121,18 @@ def test_main_maps_interrupts_and_library_errors_to_exit_codes(monkeypatch, caps
 
     monkeypatch.setattr(env_cli, "run", interrupted)
     assert main(["env"]) == 130
-    assert capsys.readouterr().err.strip() == "interrupted"
+    assert capsys.readouterr().err.strip() == "monodiff9d env: interrupted by SIGINT; nothing half-written is left"
+
+    def terminated(args):
+        import signal
+
+        from monodiff9d.training.interrupt import Interrupted
+
+        raise Interrupted(signal.SIGTERM)  # what a SIGTERM raises in every command (main runs it under the handler)
+
+    monkeypatch.setattr(env_cli, "run", terminated)
+    assert main(["env"]) == 143
+    assert capsys.readouterr().err.strip() == "monodiff9d env: interrupted by SIGTERM; nothing half-written is left"
 
     def bad(args):
         raise FileNotFoundError("weights/x.pt: no such file")
