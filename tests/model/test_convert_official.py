@@ -63,6 +63,30 @@ def test_convert_official_round_trip(fake_checkpoint, tmp_path, capsys):
     assert forced.run(forced) == 0
 
 
+def test_convert_official_force_replaces_only_its_own_earlier_output(fake_checkpoint, tmp_path, tiny_weights):
+    from monodiff9d.model.weights import weights_writer
+
+    src, _ = fake_checkpoint
+    theirs = tmp_path / "notes.pt"
+    theirs.write_bytes(b"not a weights file")
+    trained = tmp_path / "model.pt"  # what train exports: monodiff9d's, of another command
+    trained.write_bytes(tiny_weights.read_bytes())
+    assert weights_writer(theirs) is None and weights_writer(trained) == ""
+    for out, message in (
+        (theirs, "monodiff9d did not write it"),
+        (trained, "holds the output of another monodiff9d command"),
+        (src, "is an input of this run"),
+    ):
+        before = out.read_bytes()
+        args = parse(["convert-official", str(src), str(out), "--force"])
+        with pytest.raises(FileExistsError, match=message):
+            args.run(args)
+        assert out.read_bytes() == before
+    converted = tmp_path / "paper.pt"
+    args = parse(["convert-official", str(src), str(converted)])
+    assert args.run(args) == 0 and weights_writer(converted) == "convert-official"
+
+
 def test_convert_official_rejects_a_wrong_checkpoint(tmp_path):
     bad = tmp_path / "other.pth"
     torch.save({"model": {"encoder.weight": torch.zeros(2, 2)}}, bad)

@@ -23,7 +23,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("input", metavar="IN", help="official checkpoint (.pth)")
     p.add_argument("output", metavar="OUT", help="weights file to write")
-    p.add_argument("--force", action="store_true", help="overwrite OUT if it exists")
+    p.add_argument(
+        "--force", action="store_true", help="replace OUT if an earlier convert-official wrote it (never another file)"
+    )
     p.set_defaults(run=run)
 
 
@@ -31,13 +33,15 @@ def run(args: argparse.Namespace) -> int:
     from monodiff9d.diffusion.config import preset as diffusion_preset
     from monodiff9d.model.config import ModelConfig
     from monodiff9d.model.official import build_meta_model, load_official_checkpoint, official_to_ours
-    from monodiff9d.model.weights import save_checkpoint
+    from monodiff9d.model.weights import save_checkpoint, weights_writer
+    from monodiff9d.outputs import check_output_file, marker_text
 
     src, dst = Path(args.input), Path(args.output)
-    if dst.exists() and not args.force:
-        raise FileExistsError(f"{dst} exists (use --force to overwrite)")
-    if dst.exists() and src.exists() and dst.resolve() == src.resolve():
-        raise ValueError("IN and OUT are the same file")
+    # Before the (long) conversion: an existing OUT is replaced only with --force and only if convert-official
+    # wrote it; IN itself, another command's weights (train's model.pt) and any other file are never overwritten.
+    check_output_file(
+        dst, force=args.force, command="convert-official", flag="OUT", written_by=weights_writer, inputs=[src]
+    )
     t0 = time.perf_counter()
     official = load_official_checkpoint(src)
     config = ModelConfig.preset("paper")
@@ -47,7 +51,12 @@ def run(args: argparse.Namespace) -> int:
     model = build_meta_model(config)
     model.load_state_dict(ours, strict=True, assign=True)
     # The official sampler: the paper diffusion preset (epsilon, linear schedule, DDIM 2 steps from t = 500).
-    save_checkpoint(dst, model, diffusion=diffusion_preset("paper").to_dict(), provenance={"converted_from": str(src)})
+    save_checkpoint(
+        dst,
+        model,
+        diffusion=diffusion_preset("paper").to_dict(),
+        provenance={"converted_from": str(src), "written_by": marker_text("convert-official")},
+    )
     n_params = model.num_parameters()
     print(
         f"converted {src} -> {dst}: {len(official)} official entries, {len(official) - len(ours)} unused "

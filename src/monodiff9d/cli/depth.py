@@ -132,7 +132,12 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     c.add_argument(
         "--max-failures", type=int, default=100, metavar="N", help="stop after more than N failed frames (default 100)"
     )
-    c.add_argument("--summary", default=None, metavar="PATH", help="write the JSON summary here")
+    c.add_argument(
+        "--summary",
+        default=None,
+        metavar="PATH",
+        help="write the JSON summary here (an earlier summary there is replaced; any other file is refused)",
+    )
     c.add_argument("--no-progress", action="store_true", help="no progress bar")
     c.set_defaults(run=run)
     return p
@@ -176,6 +181,7 @@ def run(args: argparse.Namespace) -> int:
                 on_start=start,
                 on_progress=lambda n: bar.update(n) if bar is not None else None,
                 summary_path=args.summary,
+                summary_key="--summary",
             )
     except Interrupted as e:
         if bar is not None:

@@ -64,6 +64,30 @@ def save_checkpoint(
     save_weights(path, model.state_dict(), model.config, diffusion, provenance)
 
 
+def weights_writer(path: str | os.PathLike[str]) -> str | None:
+    """The command that wrote the weights file ``path``, for the output rule
+    (:func:`monodiff9d.outputs.check_output_file`): its provenance's ``written_by`` (``convert-official`` also for a
+    file converted before files recorded it: its provenance has ``converted_from``); ``''`` for another monodiff9d
+    weights or checkpoint file; None for a file that is not monodiff9d's. The file is memory-mapped: its tensors are
+    not read."""
+    from monodiff9d.outputs import parse_writer
+
+    try:
+        obj = safe_torch_load(path, mmap=True)
+    except (OSError, ValueError):
+        return None
+    if not isinstance(obj, Mapping) or not str(obj.get("format", "")).startswith("monodiff9d-"):
+        return None
+    provenance = obj.get("provenance")
+    if isinstance(provenance, Mapping):
+        writer = parse_writer(provenance.get("written_by"))
+        if writer:
+            return writer
+        if "converted_from" in provenance:
+            return "convert-official"
+    return ""
+
+
 def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Load and validate a weights file (or the weights of a training checkpoint).
 

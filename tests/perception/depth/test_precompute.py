@@ -200,6 +200,36 @@ def test_cli_runs_and_names_the_estimator(root, capsys):
     assert main([*args, "--no-progress"]) == 0 and "0 done, 4 skipped" in capsys.readouterr().out
 
 
+def test_the_summary_replaces_only_an_earlier_summary_and_is_checked_before_any_frame(root, capsys):
+    args = ["depth", "precompute", str(root), "--estimator", "simulated-lvm", "--no-progress"]
+    notes = root / "notes.json"
+    notes.write_text('{"my": "notes"}\n')
+    for extra in ([], ["--force"]):  # --force redoes frames; it never makes another file a summary to replace
+        assert main([*args, "--summary", str(notes), *extra]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err == (
+            f"monodiff9d depth precompute: error: --summary {notes}: exists and monodiff9d did not write it; --force "
+            "replaces only an earlier depth precompute output, so choose another file"
+        )
+    assert notes.read_text() == '{"my": "notes"}\n' and outputs(root) == []  # refused before any frame was done
+    default = default_summary_path(root, SUFFIX)
+    default.write_text("not JSON")
+    assert main(args) == 2 and f"--summary (default) {default}: exists" in capsys.readouterr().err
+    assert outputs(root) == []
+
+    # an earlier summary is replaced on every run (the command resumes by design), one of an earlier version too
+    default.unlink()
+    assert main(args) == 0
+    saved = json.loads(default.read_text())
+    assert saved["written_by"] == "written by monodiff9d depth precompute" and saved["done"] == 4
+    del saved["written_by"]
+    default.write_text(json.dumps(saved))
+    assert main(args) == 0 and json.loads(default.read_text())["skipped"] == 4
+    # a precompute summary is its own command's: another command's JSON is not replaced
+    default.write_text(json.dumps({"written_by": "written by monodiff9d evaluate"}))
+    assert main(args) == 2 and "holds the output of monodiff9d evaluate" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize(
     ("extra", "message"),
     [

@@ -461,24 +461,64 @@ def _resolve_shard(shard: tuple[int, int] | str | None) -> tuple[int, int]:
     return parse_shard(f"{shard[0]}/{shard[1]}")
 
 
+#: The command a summary file records as its writer (the output rule's ``written_by``).
+SUMMARY_WRITER = "depth precompute"
+#: The keys every summary has had, also before it recorded its writer (an earlier version's summary is ours too).
+_SUMMARY_KEYS = frozenset({"estimator", "source", "suffix", "frames", "done", "skipped", "failed", "summary_file"})
+
+
+def summary_writer(path: str | os.PathLike[str]) -> str | None:
+    """The command that wrote the JSON file ``path`` (:func:`monodiff9d.outputs.json_writer`): ``'depth
+    precompute'`` for a summary, also one written before summaries recorded it; None for a file monodiff9d did not
+    write."""
+    from monodiff9d.outputs import json_writer
+
+    writer = json_writer(path)
+    if writer is not None:
+        return writer
+    try:
+        d = json.loads(Path(path).read_text(encoding="utf-8")) if Path(path).stat().st_size < 16 << 20 else None
+    except (OSError, ValueError):
+        return None
+    return SUMMARY_WRITER if isinstance(d, dict) and d.keys() >= _SUMMARY_KEYS else None
+
+
+def _summary_file(
+    root: Path, suffix: str, shard: tuple[int, int], summary_path: str | os.PathLike[str] | None, key: str
+) -> Path:
+    """Where the summary goes, checked by the output rule before any frame is done: an existing file there must be
+    an earlier summary (replaced: the run resumes by design and the summary records its latest pass); any other
+    file is never overwritten. ``key`` names the option in the errors."""
+    from monodiff9d.outputs import check_output_file
+
+    path = Path(summary_path) if summary_path is not None else default_summary_path(root, suffix, shard)
+    flag = key if summary_path is not None else f"{key} (default)"
+    check_output_file(
+        path, force=False, command=SUMMARY_WRITER, flag=flag, written_by=summary_writer, own_replaced=True
+    )
+    return path
+
+
 def _record(
     s: PrecomputeSummary,
     data: NocsRoot,
     pairs: Sequence[tuple[str, str]],
     shard: tuple[int, int],
     options: Mapping[str, Any],
-    summary_path: str | os.PathLike[str] | Literal[False] | None,
+    path: Path | None,
 ) -> None:
-    """Complete ``s`` with the run's root, splits, shard and options, and write it as JSON to ``summary_path``
-    (default :func:`default_summary_path`; False: nowhere)."""
+    """Complete ``s`` with the run's root, splits, shard and options, and write it as JSON to ``path`` (None:
+    nowhere), with the command that wrote it."""
+    from monodiff9d.outputs import marker_text
+
     s.root = str(data.path)
     s.splits = [f"{d}/{sp}" for d, sp in pairs]
     s.shard = f"{shard[0]}/{shard[1]}"
     s.options = _json_safe(options)
-    if summary_path is not False:
-        path = Path(summary_path) if summary_path is not None else default_summary_path(data.path, s.suffix, shard)
+    if path is not None:
         s.summary_file = str(path)
-        atomic_write_text(path, json.dumps(s.to_dict(), indent=2) + "\n")
+        record = {"written_by": marker_text(SUMMARY_WRITER), **s.to_dict()}
+        atomic_write_text(path, json.dumps(record, indent=2) + "\n")
 
 
 def precompute(
@@ -496,6 +536,7 @@ def precompute(
     on_progress: Callable[[int], Any] | None = None,
     on_start: Callable[[int], Any] | None = None,
     summary_path: str | os.PathLike[str] | Literal[False] | None = None,
+    summary_key: str = "summary_path",
 ) -> PrecomputeSummary:
     """Precompute the depth of backend ``estimator`` for the frames of ``splits`` under ``root``.
 
@@ -508,8 +549,13 @@ def precompute(
         suffix: the output suffix (default :func:`default_suffix`).
         shard: ``(i, n)`` or ``'i/n'``; default from ``RANK``/``WORLD_SIZE`` (:func:`env_shard`), else all.
         on_start: called with the number of frames of the shard before the first one is processed.
-        summary_path: where the JSON summary goes (default :func:`default_summary_path`; False: nowhere).
+        summary_path: where the JSON summary goes (default :func:`default_summary_path`; False: nowhere). An
+            existing file there is replaced only if it is an earlier summary (:mod:`monodiff9d.outputs`' rule),
+            which is checked before any frame is done.
+        summary_key: the name of ``summary_path`` in errors (the CLI's ``--summary``).
         The rest: as :func:`precompute_depth`.
+    Raises:
+        FileExistsError: ``summary_path`` (or the default) is a file that is not a summary.
     """
     from monodiff9d.perception.registry import backend, depth_source
 
@@ -518,6 +564,9 @@ def precompute(
     i, n = _resolve_shard(shard)
     suffix = DepthFile(suffix if suffix is not None else default_suffix(estimator)).suffix
     pairs = [parse_split(x) for x in splits] if splits is not None else data.splits()
+    summary_file = (
+        None if summary_path is False else _summary_file(data.path, suffix, (i, n), summary_path, summary_key)
+    )
     frames = split_frames(data, pairs)[i::n]
     options = dict(options or {})
     source = depth_source(estimator, **options)
@@ -534,5 +583,5 @@ def precompute(
         on_progress=on_progress,
         estimator=estimator,
     )
-    _record(s, data, pairs, (i, n), options, summary_path)
+    _record(s, data, pairs, (i, n), options, summary_file)
     return s
