@@ -118,3 +118,59 @@ def test_train_depth_and_train_segmenter_follow_the_same_rule(command, config, t
         assert main([*argv, *(a for s in DEPTH_SETS for a in ("--set", s)), "--force"]) == 0
         assert "from step 0 to 1" in capsys.readouterr().out and not (out / "old.txt").exists()
         assert (out / "depth_net.pt").is_file() and (out / MARKER).is_file()
+
+
+def _marked_run(folder: Path, command: str) -> Path:
+    (folder / "checkpoints").mkdir(parents=True)
+    (folder / MARKER).write_text(f"written by monodiff9d {command}\n")
+    (folder / "checkpoints" / "last.pt").write_bytes(b"an earlier run's checkpoint")
+    return folder
+
+
+def test_a_run_that_cannot_start_claims_no_folder_and_force_empties_nothing(train, tmp_path, capsys):
+    missing = tmp_path / "no_data"
+    out = tmp_path / "run"
+    # The data root is read before the folder is claimed: no folder, no marker left behind.
+    assert main([*train, "--set", f"data.synthetic_root={missing}"]) == 2
+    assert str(missing) in capsys.readouterr().err and not out.exists()
+    # --force over an earlier run: refused for the data, and the earlier run is still there.
+    _marked_run(out, "train")
+    assert main([*train, "--force", "--set", f"data.synthetic_root={missing}"]) == 2
+    assert str(missing) in capsys.readouterr().err
+    assert _files(out) == [MARKER, "checkpoints/last.pt"]
+
+
+@pytest.mark.parametrize(("command", "config"), [("train-depth", "depth.yaml"), ("train-segmenter", "segmenter.yaml")])
+def test_frame_set_runs_read_their_frames_before_claiming(command, config, tmp_path, capsys):
+    out = tmp_path / "run"
+    argv = [command, "--config", str(REPO / "configs" / config), "--no-progress"]
+    assert main([*argv, "--set", f"data_root={tmp_path / 'none'}", "--set", f"out_dir={out}"]) == 2
+    assert str(tmp_path / "none") in capsys.readouterr().err and not out.exists()
+
+
+def test_force_never_deletes_the_config_of_the_run(train, tmp_path, capsys):
+    out = _marked_run(tmp_path / "run", "train")
+    config = out / "config.yaml"
+    config.write_text(Path(train[2]).read_text())
+    assert main(["train", "--config", str(config), "--no-progress", "--force"]) == 2
+    err = capsys.readouterr().err
+    assert f"out_dir {out}: holds {config}, an input of this run; --force never deletes an input" in err
+    assert _files(out) == [MARKER, "checkpoints/last.pt", "config.yaml"]
+
+
+def test_training_commands_never_replace_each_others_runs(train, tmp_path, capsys):
+    depth_run = _marked_run(tmp_path / "depth_run", "train-depth")
+    (depth_run / "depth_net.pt").write_bytes(b"trained")
+    before = _files(depth_run)
+    for extra in ([], ["--force"]):
+        assert main([*train, *extra, "--set", f"out_dir={depth_run}"]) == 2
+        err = capsys.readouterr().err
+        assert f"out_dir {depth_run}: holds the output of monodiff9d train-depth" in err and len(err.splitlines()) == 1
+    # --resume of a train checkpoint into the train-depth run: refused too (and its marker is never relabelled)
+    assert main([*train, "--set", "max_steps=1"]) == 0
+    ckpt = tmp_path / "run" / "checkpoints" / "last.pt"
+    capsys.readouterr()
+    assert main([*train, "--resume", str(ckpt), "--set", f"out_dir={depth_run}"]) == 2
+    assert "holds the output of monodiff9d train-depth, not of train" in capsys.readouterr().err
+    assert _files(depth_run) == before
+    assert (depth_run / MARKER).read_text() == "written by monodiff9d train-depth\n"

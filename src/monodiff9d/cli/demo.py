@@ -103,7 +103,12 @@ def run(args: argparse.Namespace) -> int:
     from monodiff9d.io import atomic_write_text
     from monodiff9d.outputs import check_output_dir, claim_output_dir, mark_output_dir
 
-    for flag, v in (("--steps", args.steps), ("--train-scenes", args.train_scenes), ("--val-scenes", args.val_scenes)):
+    for flag, v in (
+        ("--steps", args.steps),
+        ("--train-scenes", args.train_scenes),
+        ("--val-scenes", args.val_scenes),
+        ("--workers", args.workers),
+    ):
         if v is not None and v < 1:
             raise ValueError(f"{flag}: expected a positive integer, got {v}")
     config = Path(args.config)
@@ -114,7 +119,13 @@ def run(args: argparse.Namespace) -> int:
         raise FileNotFoundError(f"--image {image}: no such file (the real photo predict runs on)")
     depth_w, seg_w = default_weight("depth"), default_weight("segmenter")  # fail early, naming make weights
     out = Path(args.out)
-    data, logs = out / "data", out / "logs"
+    data, logs, pose = out / "data", out / "logs", out / "pose"
+    # No validation during training: the evaluate steps below score the finished model on the whole val split.
+    sets = [f"out_dir={pose}", f"data.synthetic_root={data}", f"data.val_root={data}", "tensorboard=false"]
+    sets.append("val_every=null")
+    if args.steps:
+        sets.append(f"max_steps={args.steps}")
+    _check_train_config(config, sets)
     # The demo folder resumes by design (steps whose inputs are unchanged are reused); --force starts over, but
     # never deletes the demo's own inputs. Either way it must be new or empty, or a folder demo wrote.
     if args.force:
@@ -135,12 +146,6 @@ def run(args: argparse.Namespace) -> int:
     dataset_json = data / "dataset.json"
 
     # 2. the pose model (skipped when config, overrides and data are unchanged)
-    pose = out / "pose"
-    # No validation during training: the evaluate steps below score the finished model on the whole val split.
-    sets = [f"out_dir={pose}", f"data.synthetic_root={data}", f"data.val_root={data}", "tensorboard=false"]
-    sets.append("val_every=null")
-    if args.steps:
-        sets.append(f"max_steps={args.steps}")
     code = _code_digest()
     digest = _digest(code, config.read_text(), sets, json.loads(dataset_json.read_text()).get("splits"))
     model = pose / "model.pt"
@@ -185,6 +190,16 @@ def run(args: argparse.Namespace) -> int:
     print(report)
     print(f"[demo] done in {total / 60:.1f} min; report: {out / 'report.md'}")
     return 0
+
+
+def _check_train_config(config: Path, sets: list[str]) -> None:
+    """Read ``config`` with the demo's ``--set`` values as ``train`` will: a config that ``train`` would refuse
+    (not a mapping, an unknown key, a value of the wrong type) is refused before the demo writes anything, not
+    after it has generated the data."""
+    from monodiff9d.cli._help import dotted_key_value
+    from monodiff9d.training.pose import PoseTrainConfig
+
+    PoseTrainConfig.load(config, dict(dotted_key_value(s) for s in sets))
 
 
 def _section(path: Path, start: str, stop: str) -> str:

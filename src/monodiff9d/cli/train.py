@@ -7,10 +7,13 @@ the three commands differ in their config class, their task and their help):
 
 * the output folder (the config's ``out_dir``) follows :mod:`monodiff9d.outputs`' rule: a folder that
   is not empty is refused unless ``--resume`` (continue its run; the folder is accepted and marked) or
-  ``--force`` (start over: the folder is emptied, only if a monodiff9d command wrote it); both together
-  are refused. Under torchrun rank 0 alone applies the rule, and the other ranks wait for its outcome
-  (a broadcast) before they go on, so none starts while the folder is being emptied and all stop on a
-  refusal;
+  ``--force`` (start over: the folder is emptied, only if the same command wrote it, and never while it
+  holds one of the run's inputs: the config, a data root, a pretrained start); both together are refused.
+  Each command is its own: ``train`` never empties or continues into a ``train-depth`` run, and so on. What
+  can refuse the run (the config, the data and its frames, the network, the checkpoint to resume) is read
+  before the folder is claimed, so a run that cannot start leaves no folder behind. Under torchrun rank 0
+  alone applies the rule, and the other ranks wait for its outcome (a broadcast) before they go on, so none
+  starts while the folder is being emptied and all stop on a refusal;
 * Ctrl-C (SIGINT) or SIGTERM stops the run at the end of the current step with a checkpoint of that
   step (:mod:`monodiff9d.training.interrupt`); the command prints one line naming the step, the
   checkpoint and the command that resumes it, and exits with 130 (SIGINT) or 143 (SIGTERM).
@@ -44,8 +47,8 @@ def add_training_arguments(p: argparse.ArgumentParser, config_help: str, example
     start.add_argument(
         "--force",
         action="store_true",
-        help="start over: remove what an earlier run left in OUT (only from a folder a monodiff9d command wrote); "
-        "without --resume or --force a non-empty OUT is refused",
+        help="start over: remove what an earlier run left in OUT (only from a folder this command wrote, and never "
+        "one that holds the run's config or data); without --resume or --force a non-empty OUT is refused",
     )
     p.add_argument(
         "--set",
@@ -66,41 +69,44 @@ def resume_path(resume: str | None, out_dir: str) -> Path | None:
     return Path(out_dir) / "checkpoints" / "last.pt" if resume == "last" else Path(resume)
 
 
-def _refuse_non_empty(out_dir: Path) -> None:
-    if out_dir.is_dir() and any(out_dir.iterdir()):
-        names = sorted(p.name for p in out_dir.iterdir())
-        shown = ", ".join(names[:3]) + (f" and {len(names) - 3} more" if len(names) > 3 else "")
-        raise FileExistsError(
-            f"out_dir {out_dir}: exists and is not empty ({shown}); use --resume to continue its run, "
-            "or --force to start over (or set another out_dir)"
-        )
-
-
-_BROADCAST_ERRORS = {e.__name__: e for e in (FileExistsError, NotADirectoryError, PermissionError, OSError)}
+#: What a training run's refusal of its folder suggests (``--resume``, not only ``--force``).
+_ALTERNATIVES = "use --resume to continue its run, or --force to start over (or set another out_dir)"
+_BROADCAST_ERRORS = {
+    e.__name__: e for e in (FileExistsError, NotADirectoryError, IsADirectoryError, PermissionError, OSError)
+} | {"ValueError": ValueError}
 
 
 def claim_training_output(
-    out_dir: str | os.PathLike[str], *, resume: bool, force: bool, command: str, info: Any = None
+    out_dir: str | os.PathLike[str],
+    *,
+    resume: bool,
+    force: bool,
+    command: str,
+    info: Any = None,
+    inputs: Any = (),
 ) -> None:
     """The output-folder rule for a training run that starts (see the module docstring).
 
-    A fresh run (``resume`` False) gets an empty, marked ``out_dir`` (``force``: an earlier monodiff9d
-    output is emptied first) or a ``FileExistsError`` naming it; a resumed run is not checked (call
-    :func:`mark_training_output` once its checkpoint has loaded). ``info`` (a
-    :class:`~monodiff9d.training.distributed.DistInfo`): under DDP only rank 0 touches the folder and
-    every rank raises rank 0's error; the broadcast also keeps the other ranks from going on before the
-    folder is ready.
+    A fresh run (``resume`` False) gets an empty, marked ``out_dir`` (``force``: an earlier output of ``command`` is
+    emptied first, unless it holds one of ``inputs``, the run's config, data roots and other input paths) or a
+    ``FileExistsError`` naming it. A resumed run keeps the folder as it is; only a folder another command wrote is
+    refused (call :func:`mark_training_output` once its checkpoint has loaded). ``info`` (a
+    :class:`~monodiff9d.training.distributed.DistInfo`): under DDP only rank 0 touches the folder and every rank
+    raises rank 0's error; the broadcast also keeps the other ranks from going on before the folder is ready.
     """
-    from monodiff9d.outputs import claim_output_dir
+    from monodiff9d.outputs import check_writer, claim_output_dir
 
     main = info is None or info.is_main
-    error: OSError | None = None
-    if main and not resume:
+    error: Exception | None = None
+    if main:
         try:
-            if not force:
-                _refuse_non_empty(Path(out_dir))
-            claim_output_dir(out_dir, force=force, command=command, flag="out_dir")
-        except OSError as e:
+            if resume:
+                check_writer(out_dir, command, flag="out_dir")
+            else:
+                claim_output_dir(
+                    out_dir, force=force, command=command, flag="out_dir", inputs=inputs, alternatives=_ALTERNATIVES
+                )
+        except (OSError, ValueError) as e:
             error = e
     if info is not None and info.enabled:
         import torch.distributed as dist
@@ -124,7 +130,7 @@ def mark_training_output(out_dir: str | os.PathLike[str], command: str, info: An
 
     if info is None or info.is_main:
         Path(out_dir).mkdir(parents=True, exist_ok=True)
-        mark_output_dir(out_dir, command)
+        mark_output_dir(out_dir, command, flag="out_dir")
 
 
 def resume_command(command: str, args: argparse.Namespace) -> str:
@@ -162,10 +168,11 @@ def run_training(
     task_cls: Any,
     describe: Callable[[Any], str],
 ) -> int:
-    """What every training command runs: read the config (``--config`` with ``--set``), apply the output-folder
-    rule, build the :class:`~monodiff9d.training.loop.Trainer` of ``task_cls`` (resumed with ``--resume``), train
-    under the signal handler, and report the end, or the interruption's one line; returns the exit code.
-    ``describe(trainer)`` names what is trained in the first line."""
+    """What every training command runs: read the config (``--config`` with ``--set``), build the
+    :class:`~monodiff9d.training.loop.Trainer` of ``task_cls`` (resumed with ``--resume``) and check the task's
+    inputs, then apply the output-folder rule, train under the signal handler, and report the end, or the
+    interruption's one line; returns the exit code. ``describe(trainer)`` names what is trained in the first line."""
+    from monodiff9d.outputs import paths_named
     from monodiff9d.training.distributed import init_distributed
     from monodiff9d.training.interrupt import TrainingInterrupted, stop_on_signals
     from monodiff9d.training.loop import Trainer
@@ -173,8 +180,16 @@ def run_training(
     cfg = config_cls.load(args.config, dict(args.overrides))
     resume = resume_path(args.resume, cfg.out_dir)
     info = init_distributed(cfg.device)
-    claim_training_output(cfg.out_dir, resume=resume is not None, force=args.force, command=command, info=info)
-    trainer = Trainer(task_cls(cfg), resume=resume, progress=None if args.no_progress else _progress, info=info)
+    # Everything that can refuse the run (the config, the data roots and their frames, the network and its start,
+    # the checkpoint to resume) is read before the output folder is claimed: a run that cannot start leaves no
+    # folder behind, and --force never empties an earlier run for nothing. Nothing here writes.
+    task = task_cls(cfg)
+    trainer = Trainer(task, resume=resume, progress=None if args.no_progress else _progress, info=info)
+    task.check_inputs()
+    inputs = [args.config, *paths_named(task.config.to_dict(), exclude=("out_dir",))]
+    claim_training_output(
+        cfg.out_dir, resume=resume is not None, force=args.force, command=command, info=info, inputs=inputs
+    )
     if resume is not None:
         mark_training_output(cfg.out_dir, command, info)
     main = info.is_main

@@ -155,6 +155,13 @@ class TrainingTask(abc.ABC):
         return getattr(self.config, "grad_clip_norm", None)
 
     # --- data ----------------------------------------------------------------------------------------------
+    def check_inputs(self) -> None:
+        """Raise (``FileNotFoundError`` / ``ValueError`` naming the key) when what the run reads is not there: its
+        data roots and their frame lists, a pretrained start. The commands call it before they claim the output
+        folder, so a run that cannot start leaves none behind; it writes nothing. Default: nothing to check (a task
+        that reads its frames when built, as :class:`~monodiff9d.training.frames.FrameSetTraining`, has checked)."""
+        return None
+
     def prepare(self, progress: ProgressFactory | None = None) -> None:
         """Read what the run needs before its first step (e.g. frames into memory), with a progress bar from
         ``progress`` if given. Called by :meth:`Trainer.fit`; default: nothing."""

@@ -268,6 +268,29 @@ class PoseTrainConfig(RunConfig):
 # --------------------------------------------------------------------------------------------------------------
 
 
+def training_splits(cfg: DataConfig) -> list[tuple[int, str, str, str]]:
+    """``(offset, root, dataset, split)`` of the training sources that are on (synthetic 0, real 1); the null roots
+    resolved from ``$MONODIFF9D_DATA`` (:meth:`DataConfig.resolved`).
+
+    Raises:
+        ValueError: no source is on.
+    """
+    cfg = cfg.resolved()
+    splits = [
+        (offset, root, dataset, split)
+        for offset, (root, dataset, split) in enumerate(
+            [
+                (cfg.synthetic_root, cfg.synthetic_dataset, cfg.synthetic_split),
+                (cfg.real_root, cfg.real_dataset, cfg.real_split),
+            ]
+        )
+        if root is not None and dataset is not None
+    ]
+    if not splits:
+        raise ValueError(f"data: no training source; set data.synthetic_root and/or data.real_root (or ${DATA_ENV})")
+    return splits
+
+
 def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDataset], list[int]]:
     """The training sources present (synthetic, real) and their per-batch object counts.
 
@@ -276,16 +299,10 @@ def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDa
     """
     cfg = cfg.resolved()
     augment = None if cfg.augment == "none" else AugmentConfig(mode=cfg.augment)
+    splits = training_splits(cfg)
     depth = depth_for_frames(cfg.depth, cfg.depth_options)
     sources = []
-    for offset, (root, dataset, split) in enumerate(
-        [
-            (cfg.synthetic_root, cfg.synthetic_dataset, cfg.synthetic_split),
-            (cfg.real_root, cfg.real_dataset, cfg.real_split),
-        ]
-    ):
-        if root is None or dataset is None:
-            continue
+    for offset, root, dataset, split in splits:
         frames = nocs_frames(root, dataset, split)
         extents = split_model_extents(root, dataset, split, missing_ok=True)
         sources.append(
@@ -298,8 +315,6 @@ def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDa
                 cache_bytes=cfg.frame_cache_mb * 2**20,
             )
         )
-    if not sources:
-        raise ValueError(f"data: no training source; set data.synthetic_root and/or data.real_root (or ${DATA_ENV})")
     sizes = list(cfg.batch_sizes)
     if len(sizes) != len(sources):
         # One source given with the (synthetic, real) split: it takes the whole batch.
@@ -384,6 +399,16 @@ class PoseTraining(TrainingTask):
         if pretrained and cfg.rgb_backbone_init is not None:
             load_pretrained_backbone(net, cfg.model.rgb_backbone, cfg.rgb_backbone_init)
         return net
+
+    def check_inputs(self) -> None:
+        """The training sources' frame lists, and the validation split's when the run validates (the frames are
+        decoded later, in the loaders)."""
+        cfg = self.config
+        for _, root, dataset, split in training_splits(cfg.data):
+            nocs_frames(root, dataset, split)
+        data = cfg.data.resolved()
+        if cfg.val_every is not None and data.val_root is not None and data.val_dataset is not None:
+            nocs_frames(data.val_root, data.val_dataset, data.val_split)
 
     def training_module(self, net: nn.Module) -> nn.Module:
         return TrainingForward(net)
