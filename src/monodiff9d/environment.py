@@ -199,8 +199,14 @@ def _scan(directory: Path, depth: int, found: list[Path], limit: int) -> bool:
 def local_checkpoints(
     root: str | os.PathLike[str] = ".", depth: int = CHECKPOINT_DEPTH, limit: int = MAX_CHECKPOINTS
 ) -> dict[str, Any]:
-    """``*.pt``/``*.pth`` files under ``root/runs`` and ``root/weights``, each with a guessed kind and size."""
+    """``*.pt``/``*.pth`` files under ``root/runs`` and ``root/weights``, each with a guessed kind and size.
+
+    Raises:
+        NotADirectoryError: ``root`` is not a folder (its absence would read as "no checkpoints").
+    """
     root = Path(root)
+    if not root.is_dir():
+        raise NotADirectoryError(f"{root}: not a folder (expected the one that holds runs/ and weights/)")
     found: list[Path] = []
     complete = True
     for name in CHECKPOINT_DIRS:

@@ -149,4 +149,7 @@ def test_local_checkpoint_listing_is_capped(tmp_path):
         (tmp_path / "runs" / f"r{i}" / "model.pt").write_bytes(b"")
     got = environment.local_checkpoints(tmp_path, limit=3)
     assert len(got["files"]) == 3 and got["truncated"] is True
-    assert environment.local_checkpoints(tmp_path / "missing")["files"] == []
+    (tmp_path / "bare").mkdir()
+    assert environment.local_checkpoints(tmp_path / "bare")["files"] == []  # a folder with neither runs/ nor weights/
+    with pytest.raises(NotADirectoryError, match="missing"):  # not "no checkpoints": there is no folder to look in
+        environment.local_checkpoints(tmp_path / "missing")

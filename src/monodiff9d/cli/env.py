@@ -64,8 +64,15 @@ def _format(facts: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
     from monodiff9d.environment import gather
 
+    # A missing --root (or a file) would otherwise read as "no checkpoints": a wrong answer, not an error.
+    root = Path(args.root)
+    if not root.is_dir():
+        what = "is a file, not a folder" if root.exists() else "no such folder"
+        raise NotADirectoryError(f"--root {root}: {what}; expected the project folder that holds runs/ and weights/")
     facts = gather(args.root)
     print(json.dumps(facts, indent=2) if args.json else _format(facts))
     return 0
