@@ -23,6 +23,7 @@ import pytest
 from PIL import Image
 
 from monodiff9d.cli.main import main
+from monodiff9d.outputs import MARKER
 
 REPO = Path(__file__).resolve().parents[2]
 FRAME = "Real/test/scene_4/0004"
@@ -92,6 +93,18 @@ def inputs(real275_dir, tiny_weights, tmp_path_factory) -> Inputs:
     (root / "foreign").mkdir()
     (root / "foreign" / "thesis.tex").write_text("precious\n")
     (root / "a_file").write_text("x\n")
+    # the output rule: a predict output holding the photo it is asked to read, another command's run, an empty
+    # dataset root, a config whose top level is a list
+    (root / "pred_out").mkdir()
+    (root / "pred_out" / MARKER).write_text("written by monodiff9d predict\n")
+    (root / "pred_out" / "photo_color.png").write_bytes(raw)
+    (root / "depth_run" / "checkpoints").mkdir(parents=True)
+    (root / "depth_run" / MARKER).write_text("written by monodiff9d train-depth\n")
+    (root / "depth_run" / "depth_net.pt").write_bytes(b"weights a day of training made\n")
+    (root / "depth_run" / "checkpoints" / "last.pt").write_bytes(b"and their checkpoint\n")
+    (root / "empty_root" / "Real").mkdir(parents=True)
+    (root / "empty_root" / "Real" / "test_list.txt").write_text("")  # a split of no frames: done at once
+    (root / "list.yaml").write_text("- max_steps: 1\n- seed: 2\n")
     return Inputs(root, color, depth, mrcnn, tiny_weights, root / "res_ok", real275_dir, pwned)
 
 
@@ -346,6 +359,69 @@ CASES = [
     Case("demo-missing-image", lambda i, w: ["demo", "--out", w / "d", "--image", w / "n.png"], _s("n.png")),
     Case("demo-missing-config", lambda i, w: ["demo", "--out", w / "d", "--config", w / "c.yaml"], _s("c.yaml")),
     Case("demo-out-foreign", lambda i, w: ["demo", "--out", i.p("foreign")], _s("not a folder monodiff9d wrote")),
+    # --- output rule, claims (outputs) ---
+    Case(  # --force never deletes an input: the photo this run reads lies in the folder to replace
+        "predict-force-out-holds-the-image",
+        lambda i, w: _predict(i, w, "--out", i.p("pred_out"), "--force", image=i.p("pred_out/photo_color.png")),
+        _s("photo_color.png, an input of this run"),
+    ),
+    Case(  # --force never deletes another command's output
+        "predict-force-over-a-train_depth-run",
+        lambda i, w: _predict(i, w, "--out", i.p("depth_run"), "--force"),
+        _s("holds the output of monodiff9d train-depth"),
+    ),
+    Case(  # file options follow the rule: a file monodiff9d did not write is never overwritten
+        "depth-summary-over-a-foreign-file",
+        lambda i, w: ["depth", "precompute", i.p("empty_root"), "--estimator", "sensor", "--summary", i.p("a_file")],
+        _s("--summary"),
+    ),
+    Case(
+        "convert-force-over-a-foreign-file",
+        lambda i, w: ["convert-official", i.p("garbage.pt"), i.p("a_file"), "--force"],
+        _s("monodiff9d did not write it"),
+    ),
+    Case("predict-out-name-too-long", lambda i, w: _predict(i, w, "--out", w / ("n" * 300)), _s("--out")),
+    Case(  # validated before the output is claimed: no run folder is left behind
+        "train_depth-missing-data-root",
+        lambda i, w: [
+            *("train-depth", "--config", REPO / "configs/depth.yaml", "--no-progress"),
+            *("--set", f"data_root={w / 'none'}", "--set", f"out_dir={w / 'r'}"),
+        ],
+        _s("none"),
+    ),
+    Case("train-missing-data-root", lambda i, w: _train(i, w, f"data.synthetic_root={w / 'none'}"), _s("none")),
+    Case(
+        "demo-workers-zero",
+        lambda i, w: ["demo", "--out", w / "d", "--workers", "0", "--train-scenes", "1", "--val-scenes", "1"],
+        _s("--workers"),
+    ),
+    Case(
+        "demo-config-is-a-list",
+        lambda i, w: [
+            "demo",
+            "--out",
+            w / "d",
+            "--config",
+            i.p("list.yaml"),
+            "--train-scenes",
+            "1",
+            "--val-scenes",
+            "1",
+        ],
+        _s("list.yaml"),
+    ),
+    Case(  # the commands that continue their own output never write into another command's
+        "synth-out-a-train_depth-run",
+        lambda i, w: ["synth", "--out", i.p("depth_run"), "--scenes", "1", "--frames", "1"],
+        _s("train-depth"),
+    ),
+    Case(
+        "demo-out-a-train_depth-run",
+        lambda i, w: ["demo", "--out", i.p("depth_run"), "--train-scenes", "1", "--val-scenes", "1", "--steps", "1"],
+        _s("train-depth"),
+    ),
+    Case("env-missing-root", lambda i, w: ["env", "--root", w / "none"], _s("--root")),
+    Case("env-root-is-a-file", lambda i, w: ["env", "--root", i.p("a_file")], _s("--root")),
 ]
 
 
@@ -378,7 +454,7 @@ def test_the_matrix_covers_every_command():
     covered = {c.id.split("-")[0] for c in CASES}
     aliases = {"results": "evaluate_results", "convert": "convert_official"}
     covered = {aliases.get(c, c) for c in covered}
-    assert set(SUBCOMMANDS) - covered <= {"env"}  # env reads no input
+    assert set(SUBCOMMANDS) <= covered
 
 
 def test_an_interrupted_predict_keeps_the_old_output(inputs, tmp_path, capsys, monkeypatch):

@@ -138,3 +138,16 @@ def test_predict_refuses_a_camera_of_another_size(frame_files, tiny_weights, tmp
         [*both, "--masks", frame_files["mrcnn"], "--depth-option", "checkpoint=x", "--out", "o"], capsys
     )
     assert code == 2 and "--masks: the masks of one image" in err
+
+
+def test_a_long_legal_output_name_works_and_is_replaced_with_force(frame_files, tiny_weights, tmp_path, capsys):
+    """A 250-character --out is a legal folder name: the hidden staging folder beside it must not make it illegal
+    (``.<name>.partial`` would be 259 characters), and an earlier output there is replaced with --force."""
+    out = tmp_path / ("p" * 250)
+    argv = ["predict", frame_files["color"], "--camera", "real275", "--checkpoint", tiny_weights]
+    argv += ["--depth-file", frame_files["depth"], "--masks", frame_files["mrcnn"], "--out", out]
+    for extra in ([], ["--force"]):
+        code, _, err = run_cli([*argv, *extra], capsys)
+        assert code == 0, err
+    assert sorted(p.name for p in out.iterdir()) == [".monodiff9d-output", "0004_color.json", "0004_color_poses.png"]
+    assert [p.name for p in tmp_path.iterdir()] == [out.name]  # no staging or old folder left beside it
