@@ -4,10 +4,11 @@ itself through others (a cycle). Imports inside functions count too: a lazy impo
 The layers, lowest first (a package imports only from the layers below its own):
 
     helpers      constants, config_check, io, provenance, devices (and the package root, for __version__)
+    outputs      the output rule (it writes its marker through io)
     geometry
     data
     model
-    diffusion, evaluation, outputs, drawing, environment
+    diffusion, evaluation, drawing, environment
     perception   (never training, pipeline or cli)
     pipeline
     training
@@ -26,10 +27,11 @@ ROOT = Path(monodiff9d.__file__).resolve().parent
 
 LAYERS: tuple[frozenset[str], ...] = (
     frozenset({"", "constants", "config_check", "io", "provenance", "devices"}),
+    frozenset({"outputs"}),
     frozenset({"geometry"}),
     frozenset({"data"}),
     frozenset({"model"}),
-    frozenset({"diffusion", "evaluation", "outputs", "drawing", "environment"}),
+    frozenset({"diffusion", "evaluation", "drawing", "environment"}),
     frozenset({"perception"}),
     frozenset({"pipeline"}),
     frozenset({"training"}),
