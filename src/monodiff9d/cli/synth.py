@@ -84,10 +84,10 @@ def run(args: argparse.Namespace) -> int:
     130 interrupted by SIGINT, 143 by SIGTERM)."""
     try:
         return _run(args)
-    except KeyboardInterrupt:  # before any worker started (while importing, say): nothing half written
+    except KeyboardInterrupt as e:  # before any worker started (while importing, say): nothing half written
         _forget_unhandled_interrupt()
         print("interrupted; rerun the same command to resume", file=sys.stderr)
-        return 130
+        return 128 + int(getattr(e, "signum", signal.SIGINT))  # the CLI's handler names SIGTERM: 143
 
 
 def _forget_unhandled_interrupt() -> None:

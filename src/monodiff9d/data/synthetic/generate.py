@@ -449,7 +449,8 @@ def generate(
                     for i in range(scenes)
                     if i not in done
                 )
-                signum = signal.SIGTERM if isinstance(e, _Terminated) else signal.SIGINT
+                # the caller's own handler (the CLI's raise_on_signals) names its signal; ours raises _Terminated
+                signum = getattr(e, "signum", None) or (signal.SIGTERM if isinstance(e, _Terminated) else signal.SIGINT)
                 raise Interrupted(signum, complete, scenes * config.frames_per_scene) from None
     return summary
 
