@@ -23,6 +23,7 @@ from monodiff9d.training.depth import (
     batch_plan,
     nearest_resize_depth,
     silog_loss,
+    stack_pairs,
 )
 from monodiff9d.training.loop import Trainer
 from monodiff9d.training.lr import warmup_cosine
@@ -171,8 +172,8 @@ def test_frame_set_targets_follow_the_focal_length(synth):
     np.testing.assert_allclose(a.depth[0], nearest_resize_depth(frames[0].read_sensor_depth(), (48, 64)))
     # augmentation: seeded, flips the image and its depth together
     aug = DepthFrameSet(frames, net, augment=DepthTrainConfig(net=net, color_jitter=False))
-    x1, d1 = aug.batch([0] * 8, list(range(8)))
-    x2, d2 = aug.batch([0] * 8, list(range(8)))
+    x1, d1 = stack_pairs([aug[(0, s)] for s in range(8)])  # as the run's loader collates a step's items
+    x2, d2 = stack_pairs([aug[(0, s)] for s in range(8)])
     assert torch.equal(x1, x2) and torch.equal(d1, d2)
     x0, d0 = torch.from_numpy(a.rgb[0]).permute(2, 0, 1).float() / 255, torch.from_numpy(a.depth[0])[None]
     kinds = []

@@ -471,3 +471,28 @@ def test_each_network_trains_under_ddp(name, root_of, tmp_path):
     ck = safe_torch_load(tmp_path / "ddp/checkpoints/last.pt")
     assert ck["provenance"]["world_size"] == 2 and len(ck["extra"]["rng_per_rank"]) == 2
     assert np.isfinite(out[0]["losses"]).all()
+
+
+def test_a_loader_that_fails_while_a_stop_is_under_way_stops_at_the_last_complete_step(tmp_path):
+    """A worker that a group signal reached before it could ignore it (in its first moments) makes the next batch an
+    error; with a stop already requested, the run stops after the last complete step, with its checkpoint."""
+    stop = StopRequest()
+
+    class Dying(ToyTask):
+        def batches(self, start_step, generator):
+            inner = iter(super().batches(start_step, generator))
+
+            def gen():
+                yield next(inner)
+                yield next(inner)
+                stop.signum = signal.SIGTERM  # the signal lands after the end-of-step poll of step 2
+                raise RuntimeError("DataLoader worker (pid 1) is killed by signal: Terminated.")
+
+            return gen()
+
+    with pytest.raises(TrainingInterrupted) as e:
+        Trainer(Dying(toy(tmp_path, ckpt_every=100))).fit(stop=stop)
+    assert (e.value.step, e.value.signum) == (2, signal.SIGTERM) and e.value.checkpoint.is_file()
+    # without a stop request the loader's error is the run's error
+    with pytest.raises(RuntimeError, match="is killed by signal"):
+        Trainer(Dying(toy(tmp_path, "other", ckpt_every=100))).fit(stop=StopRequest())

@@ -143,13 +143,9 @@ class RunConfig:
             FileNotFoundError: no such file.
             ValueError: invalid YAML, an unknown key, a value that does not fit (the message names the file and key).
         """
-        defaults = _plain(cls().to_dict())
+        defaults = cls().to_dict()
         d = read_yaml_config(path, overrides, cls.WHAT, defaults=defaults)
         return cls.from_dict(d, source=str(path))
-
-
-def _plain(d: Any) -> Any:
-    return {k: _plain(v) for k, v in d.items()} if isinstance(d, Mapping) else d
 
 
 def data_root(root: str | None, environ: Mapping[str, str] | None = None) -> str | None:

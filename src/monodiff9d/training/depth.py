@@ -210,10 +210,6 @@ class DepthFrameSet(torch.utils.data.Dataset):
         x = torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float().div_(255.0)
         return x.contiguous(), torch.from_numpy(np.ascontiguousarray(depth))[None]
 
-    def batch(self, indices: Sequence[int], seeds: Sequence[int]) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(B, 3, h, w)`` RGB and ``(B, 1, h, w)`` target depth of the items ``zip(indices, seeds)``."""
-        return stack_pairs([self[(int(i), int(s))] for i, s in zip(indices, seeds, strict=True)])
-
 
 def stack_pairs(items: Sequence[tuple[torch.Tensor, torch.Tensor]]) -> tuple[torch.Tensor, torch.Tensor]:
     """A list of ``(x, d)`` items -> ``(stack of x, stack of d)``."""

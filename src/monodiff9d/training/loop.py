@@ -46,7 +46,6 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
-import monodiff9d
 from monodiff9d.data.loaders import worker_init_fn as seed_worker
 from monodiff9d.provenance import provenance as code_provenance
 from monodiff9d.training.checkpoint import (
@@ -469,8 +468,7 @@ class Trainer:
     def provenance(self) -> dict[str, Any]:
         """Where the weights come from: the code, the run (steps, seed, time, device) and the task's data."""
         return {
-            **self.code,
-            "version": monodiff9d.__version__,
+            **self.code,  # the git commit and the versions of monodiff9d, torch and torchvision
             "steps": self.step,
             "max_steps": self.cfg.max_steps,
             "seed": self.cfg.seed,

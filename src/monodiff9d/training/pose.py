@@ -406,7 +406,7 @@ class PoseTraining(TrainingTask):
         cfg = self.config
         for _, root, dataset, split in training_splits(cfg.data):
             nocs_frames(root, dataset, split)
-        data = cfg.data.resolved()
+        data = cfg.data  # resolved with the config (TrainingTask.__init__)
         if cfg.val_every is not None and data.val_root is not None and data.val_dataset is not None:
             nocs_frames(data.val_root, data.val_dataset, data.val_split)
 
