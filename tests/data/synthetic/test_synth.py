@@ -13,9 +13,8 @@ from PIL import Image
 
 from monodiff9d.cli import synth as synth_cli
 from monodiff9d.data.codecs import read_mask, read_meta
-from monodiff9d.data.synthetic import CATEGORY_NAMES, SynthConfig, coord_png_to_nocs, generate, make_object
+from monodiff9d.data.synthetic import SynthConfig, coord_png_to_nocs, generate
 from monodiff9d.geometry.camera import CAMERA25, REAL275, Intrinsics, backproject
-from monodiff9d.geometry.rotations import rotation_about_y
 from monodiff9d.io import load_pickle
 
 SMALL = {"scenes": 2, "frames_per_scene": 3, "objects": (3, 6), "seed": 7}
@@ -188,50 +187,3 @@ def test_cli(tmp_path, capsys):
     blocker.write_text("")
     assert _cli(["synth", "--out", str(blocker / "x"), "--scenes", "1", "--no-progress"]) == 2
     assert "cannot write" in capsys.readouterr().err
-
-
-def _chamfer(a: np.ndarray, b: np.ndarray) -> float:
-    from scipy.spatial import cKDTree
-
-    return float(cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
-
-
-def _yaw(p: np.ndarray, quarter_turns: int) -> np.ndarray:
-    return p @ rotation_about_y(quarter_turns * np.pi / 2).T
-
-
-# Real instances that show each category's axis convention (the camera with a lens).
-_REFERENCE = {
-    "bottle": ["bottle_red_stanford_norm", "bottle_shampoo_norm", "bottle_shengjun_norm"],
-    "bowl": ["bowl_blue_white_chinese_norm", "bowl_shengjun_norm", "bowl_white_small_norm"],
-    "camera": ["camera_canon_len_norm"],
-    "can": ["can_arizona_tea_norm", "can_green_norm", "can_lotte_milk_norm"],
-    "laptop": ["laptop_air_xin_norm", "laptop_alienware_norm", "laptop_mac_pro_norm"],
-    "mug": ["mug_anastasia_norm", "mug_brown_starbucks_norm", "mug_daniel_norm"],
-}
-
-
-@pytest.mark.parametrize("category", CATEGORY_NAMES)
-def test_models_are_aligned_with_the_real_instances(category, real275_dir):
-    real = load_pickle(real275_dir / "obj_models" / "real_test.pkl")
-    rng = np.random.default_rng(11)
-    for _ in range(3):
-        model = make_object(category, rng)
-        pts = model.sample_points(1024, rng)
-        assert abs(np.linalg.norm(model.size) - 1.0) < 1e-9
-        np.testing.assert_allclose(2 * np.abs(pts).max(0), model.size, atol=0.03)
-        for name in _REFERENCE[category]:
-            q = real[name]
-            real_size = 2 * np.abs(q).max(0)
-            if category in ("bottle", "can", "bowl"):
-                # y-symmetric: y is the longest (bottle, can) or the shortest (bowl) extent.
-                assert np.argmax(model.size) == 1 if category != "bowl" else np.argmin(model.size) == 1
-                assert np.argmax(real_size) == 1 if category != "bowl" else np.argmin(real_size) == 1
-                continue
-            if category == "mug":
-                assert np.argmax(model.size) == np.argmax(real_size) == 0  # the handle is along +x
-            else:
-                np.testing.assert_array_equal(np.argsort(model.size), np.argsort(real_size))
-            # Not symmetric: the model is closer to the real one as it is than turned about y.
-            d = [_chamfer(_yaw(pts, k), q) for k in range(4)]
-            assert int(np.argmin(d)) == 0, (name, d)

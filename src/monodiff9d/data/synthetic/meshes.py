@@ -9,8 +9,9 @@ scaled the way the NOCS model files are (checked against ``obj_models/real_test.
   mug's origin is on its body axis and the handle points along +x (as in the REAL275 mugs,
   whose tight box is off-centre along x with a symmetric-box diagonal of 1).
 * laptop: the hinge runs along z, the base extends along +x from it and the lid rises towards
-  -x (opening angle between base and lid 120-160 degrees, as the REAL275 laptops).
-* camera: the body is widest along x, the lens points along +z (as ``camera_canon_len``).
+  -x (opening angle between base and lid 115-145 degrees; the REAL275 laptops open 125-139).
+* camera: the lens (or a bare lens mount) points along +x, the body's width runs along z with the grip on
+  the +z side, y up: as all three REAL275 cameras (the module ``_camera`` says what their extents are).
 
 Vertices are in NOCS units (unit box diagonal), object frame; ``p_cam = s R v + t``.
 """
@@ -25,6 +26,8 @@ import trimesh
 
 # The revolve axis of trimesh is its z; this maps (x, y, z) -> (x, z, -y) so it becomes our y.
 _Z_TO_Y = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0], [0, -1.0, 0, 0], [0, 0, 0, 1.0]])
+# And (x, y, z) -> (z, y, -x): trimesh's cylinder axis (z) becomes x.
+_Z_TO_X = np.array([[0, 0, 1.0, 0], [0, 1.0, 0, 0], [-1.0, 0, 0, 0], [0, 0, 0, 1.0]])
 
 MAPPING_TRIPLANAR = 0  # texture projected along the object axes (boxes, bowls)
 MAPPING_CYLINDRICAL = 1  # u = angle about y, v = height (labels on bottles and cans)
@@ -155,12 +158,16 @@ def _bottle(rng: np.random.Generator) -> tuple[list[_RawPart], dict[str, float]]
     h_body = _u(rng, 0.45, 0.65)
     h_sh = _u(rng, 0.08, 0.2)
     r_neck = r * _u(rng, 0.25, 0.5)
+    r_foot = r
+    if rng.random() < 0.2:
+        # A jar or flask without a neck, slightly wider at the top (as the REAL275 bottle_shengjun).
+        r_neck, h_sh, r_foot = r * _u(rng, 0.8, 1.0), _u(rng, 0.02, 0.06), r * _u(rng, 0.85, 1.0)
     h_neck = _u(rng, 0.05, 0.2)
-    r_cap = r_neck * _u(rng, 1.0, 1.25)
+    r_cap = min(r_neck * _u(rng, 1.0, 1.25), 1.05 * r)
     h_cap = _u(rng, 0.04, 0.1)
     shoulder_pow = _u(rng, 0.5, 2.0)  # rounded (<1) to conical (>1) shoulders
     bev = 0.03 * r
-    prof = [(0.0, 0.0), (r - bev, 0.0), (r, bev), (r, h_body)]
+    prof = [(0.0, 0.0), (r_foot - bev, 0.0), (r_foot, bev), (r, h_body)]
     for k in range(1, 9):
         f = k / 8
         prof.append((r - (r - r_neck) * f**shoulder_pow, h_body + h_sh * np.sin(0.5 * np.pi * f)))
@@ -245,7 +252,7 @@ def _laptop(rng: np.random.Generator) -> tuple[list[_RawPart], dict[str, float]]
     tb = _u(rng, 0.03, 0.07)
     tl = _u(rng, 0.02, 0.04)
     Dl = D * _u(rng, 0.9, 1.0)
-    theta = np.deg2rad(_u(rng, 120.0, 160.0))  # angle between base and lid
+    theta = np.deg2rad(_u(rng, 115.0, 145.0))  # angle between base and lid (REAL275: 125, 132, 139 degrees)
     base = _box((D, tb, W), (D / 2, tb / 2, 0.0))
     keys = _box((D * 0.45, 0.004, W * 0.85), (D * 0.6, tb + 0.002, 0.0))
     # Closed, the lid lies on the base pointing along +x from the hinge line (x=0, y=tb, along z).
@@ -263,35 +270,51 @@ def _laptop(rng: np.random.Generator) -> tuple[list[_RawPart], dict[str, float]]
     return parts, {"width": W, "base_thickness": tb, "opening_deg": float(np.rad2deg(theta))}
 
 
+def _cylinder_x(
+    radius: float, length: float, centre: tuple[float, float, float], sections: int = 40
+) -> trimesh.Trimesh:
+    """A capped cylinder along x."""
+    m = trimesh.creation.cylinder(radius=radius, height=length, sections=sections)
+    m.apply_transform(_Z_TO_X)
+    m.apply_translation(centre)
+    return m
+
+
 def _camera(rng: np.random.Generator) -> tuple[list[_RawPart], dict[str, float]]:
-    W = 1.0
-    # Ranges keep the extents in the order of the REAL275 camera with a lens: x > z > y.
-    H = _u(rng, 0.45, 0.52)
-    Db = _u(rng, 0.45, 0.58)
-    L = _u(rng, 0.18, 0.38)  # lens length
-    rl = _u(rng, 0.16, 0.22) * (H / 0.5)
-    xl = _u(rng, -0.2, 0.0)  # lens (and prism) offset away from the grip
-    body = _box((W, H, Db), (0.0, H / 2, 0.0))
-    lens = _cylinder_z(rl, L, (xl, H * 0.47, Db / 2 + L / 2 - 0.01))
-    ring = _cylinder_z(rl * 1.08, L * 0.25, (xl, H * 0.47, Db / 2 + L * 0.55))
-    glass = _cylinder_z(rl * 0.75, 0.01, (xl, H * 0.47, Db / 2 + L))
-    hump_h = _u(rng, 0.05, 0.1)
-    hump = _box((W * 0.32, hump_h, Db * 0.7), (xl, H + hump_h / 2 - 0.005, 0.0))
-    grip_d = _u(rng, 0.08, 0.16)
-    grip = _box((W * 0.22, H * 0.95, grip_d), (W / 2 - W * 0.11, H * 0.48, Db / 2 + grip_d / 2 - 0.01))
+    # The REAL275 cameras (obj_models/real_test.pkl) all have y up, the lens (or the lens mount) along +x and the
+    # body's width along z, the grip on the +z side (the photographer's right, looking along +x): the normalised
+    # extents (x, y, z) are 0.69/0.41/0.58 with a long lens (x is the body's depth plus the lens), 0.42/0.51/0.74
+    # without one, and 0.40/0.67/0.62 for a tall boxy body. The ranges below span the three.
+    W = 1.0  # body width along z
+    H = _u(rng, 0.5, 1.05)  # body height along y
+    Db = _u(rng, 0.35, 0.7)  # body depth along x
+    L = _u(rng, 0.04, 0.12) if rng.random() < 0.25 else _u(rng, 0.15, 0.65)  # a bare mount, or a lens
+    rl = min(_u(rng, 0.3, 0.42) * H, _u(rng, 0.22, 0.3) * W)
+    zl = _u(rng, -0.2, 0.0) * W  # lens (and prism) offset away from the grip
+    yl = H * 0.47
+    body = _box((Db, H, W), (0.0, H / 2, 0.0))
+    lens = _cylinder_x(rl, L, (Db / 2 + L / 2 - 0.01, yl, zl))
+    ring = _cylinder_x(rl * 1.08, L * 0.25, (Db / 2 + L * 0.55, yl, zl))
+    glass = _cylinder_x(rl * 0.75, 0.01, (Db / 2 + L, yl, zl))
+    grip_d = _u(rng, 0.06, 0.16)
+    z_grip = W / 2 - W * 0.11
+    grip = _box((grip_d, H * 0.95, W * 0.22), (Db / 2 + grip_d / 2 - 0.01, H * 0.48, z_grip))
     button = trimesh.creation.cylinder(radius=0.035, height=0.03, sections=20)
     button.apply_transform(_Z_TO_Y.T)
-    button.apply_translation((W / 2 - W * 0.11, H + 0.01, Db * 0.2))
+    button.apply_translation((Db * 0.2, H + 0.01, z_grip))
     parts = [
         _RawPart(body, "body", False),
-        _RawPart(hump, "body", False),
         _RawPart(grip, "grip", False),
         _RawPart(lens, "lens", True),
         _RawPart(ring, "metal", True),
         _RawPart(glass, "screen", True),
         _RawPart(button, "metal", True),
     ]
-    return parts, {"height": H, "body_depth": Db, "lens_length": L, "lens_radius": rl}
+    hump_h = _u(rng, 0.05, 0.12) if rng.random() < 0.7 else 0.0  # an SLR's prism; compact bodies have none
+    if hump_h > 0:
+        hump = _box((Db * 0.7, hump_h, W * 0.32), (0.0, H + hump_h / 2 - 0.005, zl))
+        parts.insert(1, _RawPart(hump, "body", False))
+    return parts, {"height": H, "body_depth": Db, "lens_length": L, "lens_radius": rl, "prism": hump_h}
 
 
 _BUILDERS: dict[str, Callable[[np.random.Generator], tuple[list[_RawPart], dict[str, float]]]] = {
