@@ -6,7 +6,7 @@ section and writes it as the ``end_to_end`` section of docs/benchmarks.md (``--n
 The frame is a generated scene (``monodiff9d synth``, val split, seed 9, one scene of five objects, the CAMERA25
 camera), made in a child process in a temporary folder. It goes through :class:`~monodiff9d.pipeline.MonoDiff9DPipeline`
 with the embedded defaults of ``monodiff9d predict``: the ``synthetic-trained`` segmenter and depth network of
-``weights/`` (:func:`monodiff9d.cli.weights.default_weight`) and a ``compact`` pose network (random weights, seed 0,
+``weights/`` (:func:`monodiff9d.release.release_weight`) and a ``compact`` pose network (random weights, seed 0,
 saved with :func:`~monodiff9d.model.weights.save_checkpoint` and loaded by ``from_pretrained``: speed does not
 depend on the values), sampled with the ``paper`` diffusion preset (S = 2 DDIM steps, one hypothesis).
 
@@ -169,7 +169,7 @@ def main() -> int:
         ap.error(f"--repeats {args.repeats}: expected at least 1 frame per tree")
     if args.threads < 0:
         ap.error(f"--threads {args.threads}: expected 0 (torch's default) or a positive thread count")
-    from monodiff9d.cli.weights import default_weight
+    from monodiff9d.release import release_weight
 
     with tempfile.TemporaryDirectory() as tmp_dir:
         tmp = Path(tmp_dir)
@@ -177,8 +177,8 @@ def main() -> int:
         spec = {
             "image": str(image),
             "checkpoint": str(make_checkpoint(tmp / "compact.pt")),
-            "depth": str(default_weight("depth")),
-            "segmenter": str(default_weight("segmenter")),
+            "depth": str(release_weight("depth")),
+            "segmenter": str(release_weight("segmenter")),
             "threads": args.threads,
         }
         trees = {"this tree": Worker(WORKER, SRC, spec)}

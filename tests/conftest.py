@@ -48,6 +48,31 @@ def tiny_weights(tmp_path_factory) -> Path:
     return path
 
 
+@pytest.fixture(scope="session")
+def release_dir(tiny_weights, tmp_path_factory) -> Path:
+    """A weights folder laid out as ``weights/``: the tiny pose model as ``pose_model.pt`` beside links to the
+    checkout's release depth network and segmenter (the real ones: what ``predict`` runs by default)."""
+    from monodiff9d.release import RELEASE_FILES
+
+    folder = tmp_path_factory.mktemp("release")
+    (folder / RELEASE_FILES["pose"]).write_bytes(tiny_weights.read_bytes())
+    for kind in ("depth", "segmenter"):
+        real = REPO / "weights" / RELEASE_FILES[kind]
+        if not real.is_file():
+            pytest.fail(f"{real}: the release {kind} weights are missing from the checkout")
+        (folder / RELEASE_FILES[kind]).symlink_to(real)
+    return folder
+
+
+@pytest.fixture
+def release_weights(release_dir, monkeypatch) -> Path:
+    """``$MONODIFF9D_WEIGHTS`` pointed at :func:`release_dir` for the test."""
+    from monodiff9d.release import WEIGHTS_ENV
+
+    monkeypatch.setenv(WEIGHTS_ENV, str(release_dir))
+    return release_dir
+
+
 @pytest.fixture
 def one_torch_thread():
     """One torch thread for the test (restored after): two threads on two busy cores stall at every OpenMP barrier,

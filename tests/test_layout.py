@@ -3,7 +3,7 @@ itself through others (a cycle). Imports inside functions count too: a lazy impo
 
 The layers, lowest first (a package imports only from the layers below its own):
 
-    helpers      constants, config_check, io, provenance, devices (and the package root, for __version__)
+    helpers      constants, config_check, io, provenance, devices, release (and the package root, for __version__)
     outputs      the output rule (it writes its marker through io)
     geometry
     data
@@ -26,7 +26,7 @@ import monodiff9d
 ROOT = Path(monodiff9d.__file__).resolve().parent
 
 LAYERS: tuple[frozenset[str], ...] = (
-    frozenset({"", "constants", "config_check", "io", "provenance", "devices"}),
+    frozenset({"", "constants", "config_check", "io", "provenance", "devices", "release"}),
     frozenset({"outputs"}),
     frozenset({"geometry"}),
     frozenset({"data"}),

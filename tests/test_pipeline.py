@@ -320,3 +320,28 @@ def test_degenerate_predictions_are_scored_as_misses_not_a_crash(frame):
     s[1] = 0.0  # a collapsed size
     (res,) = frame_results(batch, ObjectPredictions(R, np.zeros((B, 3)), s))
     assert res.num_pred == B - 2 and res.extra["dropped_predictions"] == 2
+
+
+def test_from_pretrained_with_no_path_loads_the_release_models(release_weights, frame):
+    from monodiff9d.perception.depth.trained import SyntheticTrainedDepth
+    from monodiff9d.perception.segment.trained import SyntheticTrainedSegmenter
+
+    pipe = MonoDiff9DPipeline.from_pretrained(device="cpu")
+    assert isinstance(pipe.depth, SyntheticTrainedDepth) and isinstance(pipe.segmenter, SyntheticTrainedSegmenter)
+    assert pipe.provenance == {"steps": 0}  # the tiny pose model's, as written to pose_model.pt
+    (out,) = pipe(frame.color_path, REAL275).poses
+    assert out.num_detections > 0  # the release segmenter finds objects on the real frame
+    for o in out.objects:  # posed on the release depth network's depth
+        np.testing.assert_allclose(o.rotation @ o.rotation.T, np.eye(3), atol=1e-5)
+        assert 0.2 < o.translation[2] < 5.0
+    # Given backends are kept; a given checkpoint loads no release backend.
+    mine = object()
+    assert MonoDiff9DPipeline.from_pretrained(depth=mine, device="cpu").depth is mine
+    plain = MonoDiff9DPipeline.from_pretrained(release_weights / "pose_model.pt", device="cpu")
+    assert plain.depth is None and plain.segmenter is None
+
+
+def test_from_pretrained_with_no_path_and_no_release_model_says_so(tmp_path, monkeypatch):
+    monkeypatch.setenv("MONODIFF9D_WEIGHTS", str(tmp_path))
+    with pytest.raises(FileNotFoundError, match=r"pose_model\.pt: the release pose weights are missing"):
+        MonoDiff9DPipeline.from_pretrained()

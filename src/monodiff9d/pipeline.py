@@ -348,7 +348,7 @@ class MonoDiff9DPipeline:
     @classmethod
     def from_pretrained(
         cls,
-        checkpoint: str | os.PathLike[str],
+        checkpoint: str | os.PathLike[str] | None = None,
         *,
         depth: Any = None,
         segmenter: Any = None,
@@ -359,6 +359,12 @@ class MonoDiff9DPipeline:
         """Load a weights file (``train``'s ``model.pt``, ``convert-official``'s output) or a training
         checkpoint (``checkpoints/last.pt``), safely (``weights_only``).
 
+        With no ``checkpoint``, the release pose model (``weights/pose_model.pt``, see :mod:`monodiff9d.release`)
+        and, unless ``depth`` / ``segmenter`` are given, the release depth network and segmenter (the
+        ``synthetic-trained`` backends): ``MonoDiff9DPipeline.from_pretrained()(image, camera)`` poses an RGB image.
+        With a ``checkpoint``, ``depth`` and ``segmenter`` stay as given (None: depth and masks come per call).
+        Depth and masks passed to a call are used over the backends either way.
+
         The diffusion config is the one stored with the weights (the run's); ``diffusion`` overrides it. A file
         without one (an older weights file) samples with the ``paper`` preset, the official sampler.
         ``device``: None picks CUDA when available, else the CPU. Other keywords go to the constructor.
@@ -366,6 +372,15 @@ class MonoDiff9DPipeline:
         from monodiff9d.model.weights import network_from_checkpoint, read_checkpoint
 
         device = resolve_device(device, "device")  # before the weights are read: a bad device wastes no load
+        if checkpoint is None:
+            from monodiff9d.release import RELEASE_BACKEND, release_weight, with_release_checkpoint
+
+            checkpoint = release_weight("pose")
+            for kind, key in (("depth", "depth_options"), ("segmenter", "segmenter_options")):
+                given = depth if kind == "depth" else segmenter
+                if given is None or given == RELEASE_BACKEND:
+                    kwargs[key] = with_release_checkpoint(kind, RELEASE_BACKEND, kwargs.get(key) or {})
+                    depth, segmenter = (RELEASE_BACKEND, segmenter) if kind == "depth" else (depth, RELEASE_BACKEND)
         ck = read_checkpoint(checkpoint)
         if diffusion is None:
             stored = ck.get("diffusion")

@@ -9,9 +9,9 @@ import sys
 import pytest
 
 from monodiff9d.cli.main import main
-from monodiff9d.cli.weights import weights_dir
 from monodiff9d.evaluation.results import ImageResult, save_results_dir
 from monodiff9d.outputs import MARKER
+from monodiff9d.release import weights_dir
 
 
 @pytest.fixture(scope="module")

@@ -62,6 +62,19 @@ def test_evaluate_generated_split(synth_val, tiny_weights, tmp_path, capsys):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["eval"]  # no staging folder left beside it
 
 
+def test_evaluate_uses_the_release_models_by_default(synth_val, release_weights, tmp_path, capsys):
+    """No --checkpoint: the release pose model; --depth and --masks synthetic-trained without a checkpoint option:
+    the release depth network and segmenter."""
+    out = tmp_path / "eval"
+    args = ["evaluate", "--data", str(synth_val), "--split", "synthetic_val", "--frames", "2", "--gallery", "0"]
+    args += ["--depth", "synthetic-trained", "--masks", "synthetic-trained", "--out", str(out), "--no-progress"]
+    assert main(args) == 0, capsys.readouterr().err
+    settings = json.loads((out / "settings.json").read_text())
+    assert settings["checkpoint"] == str(release_weights / "pose_model.pt")
+    assert settings["depth_options"] == {"checkpoint": str(release_weights / "depth_net.pt")}
+    assert settings["masks_options"] == {"checkpoint": str(release_weights / "segmenter.pt")}
+
+
 def test_evaluate_real_frame_uses_the_published_masks(real275_dir, tiny_weights, tmp_path, capsys):
     out = tmp_path / "real"
     args = ["evaluate", "--data", str(real275_dir), "--split", "real_test", "--checkpoint", str(tiny_weights)]

@@ -151,3 +151,26 @@ def test_a_long_legal_output_name_works_and_is_replaced_with_force(frame_files, 
         assert code == 0, err
     assert sorted(p.name for p in out.iterdir()) == [".monodiff9d-output", "0004_color.json", "0004_color_poses.png"]
     assert [p.name for p in tmp_path.iterdir()] == [out.name]  # no staging or old folder left beside it
+
+
+def test_predict_needs_no_flag_but_the_camera(frame_files, release_weights, tmp_path, monkeypatch, capsys):
+    """``predict photo.png --camera real275``: the release pose model, depth network and segmenter, into
+    ./predictions; a second run there is refused (its output kept) until --force."""
+    monkeypatch.chdir(tmp_path)
+    code, stdout, err = run_cli(["predict", frame_files["color"], "--camera", "real275"], capsys)
+    assert code == 0, err
+    d = json.loads((tmp_path / "predictions" / "0004_color.json").read_text())
+    assert d["checkpoint"] == str(release_weights / "pose_model.pt")
+    assert d["depth"].startswith("synthetic-trained") and str(release_weights / "depth_net.pt") in d["depth"]
+    assert d["segmenter"].startswith("synthetic-trained") and str(release_weights / "segmenter.pt") in d["segmenter"]
+    assert d["num_detections"] > 0 and "object(s)" in stdout
+    code, _, err = run_cli(["predict", frame_files["color"], "--camera", "real275"], capsys)
+    assert code == 2 and "--out predictions: exists" in err
+
+
+def test_predict_without_a_release_model_names_it_and_writes_nothing(frame_files, tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("MONODIFF9D_WEIGHTS", str(tmp_path / "none"))
+    code, _, err = run_cli(["predict", frame_files["color"], "--camera", "real275"], capsys)
+    assert code == 2 and "pose_model.pt: the release pose weights are missing (run `make weights`" in err
+    assert list(tmp_path.iterdir()) == []

@@ -99,10 +99,10 @@ def _cached(stamp: Path, digest: str, outputs: list[Path]) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    from monodiff9d.cli.weights import default_weight
     from monodiff9d.data.codecs import read_color
     from monodiff9d.io import atomic_write_text
     from monodiff9d.outputs import check_output_dir, claim_output_dir, mark_output_dir
+    from monodiff9d.release import release_weight
 
     for flag, v in (
         ("--steps", args.steps),
@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
         read_color(image)
     except ValueError as e:
         raise ValueError(f"--image {e}") from None
-    depth_w, seg_w = default_weight("depth"), default_weight("segmenter")  # fail early, naming make weights
+    depth_w, seg_w = release_weight("depth"), release_weight("segmenter")  # fail early, naming make weights
     out = Path(args.out)
     data, logs, pose = out / "data", out / "logs", out / "pose"
     # No validation during training: the evaluate steps below score the finished model on the whole val split.

@@ -1,4 +1,5 @@
-"""``monodiff9d evaluate --data ROOT --split real_test --checkpoint C --out DIR``: a pose model on a test split.
+"""``monodiff9d evaluate --data ROOT --split real_test [--checkpoint C] --out DIR``: a pose model (the release one by
+default) on a test split.
 
 The frames go through :class:`monodiff9d.pipeline.MonoDiff9DPipeline` (the code training validation and ``predict``
 run) with the chosen mask and depth sources; the NOCS results pickles, the evaluator's report (the chosen IoU and the
@@ -15,6 +16,7 @@ from pathlib import Path
 
 from monodiff9d.cli._help import command_help, key_value
 from monodiff9d.constants import IOU_VARIANTS
+from monodiff9d.release import release_weight, with_release_checkpoint
 
 #: split name -> (dataset, split) of the NOCS layout; ``wild6d_<category>`` is handled apart.
 NOCS_SPLITS = {
@@ -51,7 +53,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--data", required=True, metavar="ROOT", help="dataset root (NOCS layout, or the Wild6D root)")
     p.add_argument("--split", required=True, type=_split, metavar="SPLIT", help=f"{', '.join(NOCS_SPLITS)}, wild6d_<c>")
-    p.add_argument("--checkpoint", required=True, metavar="C", help="pose model: train's model.pt or a checkpoint")
+    p.add_argument(
+        "--checkpoint",
+        metavar="C",
+        help="pose model: train's model.pt or a checkpoint (default: the release pose model, weights/pose_model.pt)",
+    )
     p.add_argument(
         "--depth",
         default="sensor",
@@ -177,14 +183,15 @@ def _test_loader(args: argparse.Namespace, frames: list, extents, dataset: str, 
     masks_kind = resolve_masks(args.masks, dataset, sub)
     masks = masks_for_frames(
         args.masks,
-        dict(args.masks_option),
+        with_release_checkpoint("segmenter", args.masks, args.masks_option),
         dataset=dataset,
         split=sub,
         masks_dir=args.masks_dir,
         model_extents=extents,
         keys=("--masks", "--masks-option", "--masks-dir"),
     )
-    depth = depth_for_frames(args.depth, dict(args.depth_option), keys=("--depth", "--depth-option"))
+    depth_options = with_release_checkpoint("depth", args.depth, args.depth_option)
+    depth = depth_for_frames(args.depth, depth_options, keys=("--depth", "--depth-option"))
     ds = TestDataset(frames, masks, depth, seed=args.seed, model_extents=extents)
     return make_test_loader(ds, frames_per_batch=4, num_workers=args.workers), masks_kind
 
@@ -225,9 +232,9 @@ def _settings(args: argparse.Namespace, pipe, n_frames: int, results: list, mask
         "checkpoint": str(args.checkpoint),
         "provenance_steps": pipe.provenance.get("steps"),
         "depth": args.depth,
-        "depth_options": dict(args.depth_option),
+        "depth_options": with_release_checkpoint("depth", args.depth, args.depth_option),
         "masks": masks_kind,
-        "masks_options": dict(args.masks_option),
+        "masks_options": with_release_checkpoint("segmenter", args.masks, args.masks_option),
         "iou": args.iou,
         "seed": args.seed,
         "steps": args.steps or pipe.diffusion.sampling_steps,
@@ -331,6 +338,8 @@ def run(args: argparse.Namespace) -> int:
     from monodiff9d.pipeline import MonoDiff9DPipeline
 
     _check_arguments(args)
+    if args.checkpoint is None:
+        args.checkpoint = str(release_weight("pose"))  # missing: an error naming make weights, before any output
     # refuse before the predictions, not after
     check_output_dir(args.out, force=args.force, command="evaluate", inputs=_inputs(args))
     frames, extents, dataset, sub = _chosen_frames(args)

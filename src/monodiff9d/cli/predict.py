@@ -1,4 +1,5 @@
-"""``monodiff9d predict IMAGE|DIR|GLOB ... --checkpoint C --camera real275 --out DIR``: 9D poses of objects in images.
+"""``monodiff9d predict IMAGE|DIR|GLOB ... --camera real275 [--checkpoint C] [--out DIR]``: 9D poses of objects in
+images, with the release pose model, depth network and segmenter (``weights/``) unless told otherwise.
 
 Per image it writes ``<name>.json`` (the poses: category, score, R, t and size in metres, camera frame, the NOCS sRT,
 the box corners) and ``<name>_poses.png`` (each object's projected 3D box and axes in its category's colour, with its
@@ -18,14 +19,14 @@ from pathlib import Path
 from typing import Any
 
 from monodiff9d.cli._help import command_help, explain_dash_values, key_value
-from monodiff9d.cli.weights import default_weight
+from monodiff9d.release import RELEASE_BACKEND, release_weight, with_release_checkpoint
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".webp")
 CAMERAS = ("real275", "camera25")
 
 EXAMPLES = (
-    "monodiff9d predict ../shared/data/real275-demo/0000_color.png --camera real275 "
-    "--checkpoint demo_output/pose/model.pt --out predictions",
+    "monodiff9d predict ../shared/data/real275-demo/0000_color.png --camera real275",
+    "monodiff9d predict photo.png --camera real275 --checkpoint demo_output/pose/model.pt --out predictions",
     "monodiff9d predict photo.png --intrinsics 600,600,320,240 --checkpoint model.pt --depth-file photo_depth.png "
     "--masks photo_instances.png --categories photo_categories.json --out out",
     "monodiff9d predict 'scenes/*/*_color.png' --camera real275 --checkpoint model.pt --depth dinov2-dpt "
@@ -73,7 +74,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         action="store_true",
         help="scale --camera / --intrinsics-file intrinsics to each image's size instead of refusing a mismatch",
     )
-    p.add_argument("--checkpoint", required=True, metavar="C", help="pose model: train's model.pt or a checkpoint")
+    p.add_argument(
+        "--checkpoint",
+        metavar="C",
+        help="pose model: train's model.pt or a checkpoint (default: the release pose model, weights/pose_model.pt)",
+    )
     depth = p.add_mutually_exclusive_group()
     depth.add_argument(
         "--depth",
@@ -102,7 +107,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--device", default=None, help="cpu, cuda, cuda:1 ... (default: CUDA when available)")
     p.add_argument("--ply", action="store_true", help="also write the depth point cloud with the boxes (.ply)")
     p.add_argument("--side-view", action="store_true", help="also draw the point cloud and boxes from the side")
-    p.add_argument("--out", required=True, metavar="DIR", help="output folder (new or empty, or --force)")
+    p.add_argument(
+        "--out",
+        default="predictions",
+        metavar="DIR",
+        help="output folder (new or empty, or --force; default %(default)s)",
+    )
     p.add_argument("--force", action="store_true", help="replace an earlier predict output in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
@@ -273,9 +283,8 @@ def build_backends(args: argparse.Namespace, single: bool):
     if args.depth_file:
         depth, depth_desc = None, f"file {args.depth_file}"
     else:
-        name = args.depth or "synthetic-trained"
-        if name == "synthetic-trained" and "checkpoint" not in depth_opts:
-            depth_opts["checkpoint"] = str(default_weight("depth"))
+        name = args.depth or RELEASE_BACKEND
+        depth_opts = with_release_checkpoint("depth", name, depth_opts)
         if name in ("sensor", "precomputed", "simulated-lvm"):
             raise ValueError(f"--depth {name}: reads a dataset's files; for an image use --depth-file")
         if args.device and "device" not in depth_opts and registry.backend("depth", name).takes("device"):
@@ -285,9 +294,8 @@ def build_backends(args: argparse.Namespace, single: bool):
     if args.masks:
         seg, seg_desc = None, f"file {args.masks}"
     else:
-        name = args.segmenter or "synthetic-trained"
-        if name == "synthetic-trained" and "checkpoint" not in seg_opts:
-            seg_opts["checkpoint"] = str(default_weight("segmenter"))
+        name = args.segmenter or RELEASE_BACKEND
+        seg_opts = with_release_checkpoint("segmenter", name, seg_opts)
         if name == "mask-files":
             seg = registry.mask_source(name, **seg_opts)
         elif name in ("ground-truth", "nocs-results", "segmentation-results"):
@@ -416,6 +424,8 @@ def run(args: argparse.Namespace) -> int:
     from monodiff9d.pipeline import MonoDiff9DPipeline
 
     _check_arguments(args)
+    if args.checkpoint is None:
+        args.checkpoint = str(release_weight("pose"))  # missing: an error naming make weights, before any output
     images = find_images(args.inputs)
     # What the run reads (the images, the checkpoint, depth and mask files, options naming a file): --force never
     # replaces a folder that holds one of them.

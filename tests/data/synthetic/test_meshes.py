@@ -17,7 +17,9 @@ _DRAWS = 300  # synthetic instances per category
 
 @pytest.fixture(scope="module")
 def real_models(real275_dir) -> dict[str, np.ndarray]:
-    return {k: np.asarray(v, dtype=np.float64) for k, v in load_pickle(real275_dir / "obj_models/real_test.pkl").items()}
+    return {
+        k: np.asarray(v, dtype=np.float64) for k, v in load_pickle(real275_dir / "obj_models/real_test.pkl").items()
+    }
 
 
 def _chamfer(a: np.ndarray, b: np.ndarray) -> float:
