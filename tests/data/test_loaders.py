@@ -239,7 +239,7 @@ def test_frame_cache_gives_identical_samples_and_decodes_each_frame_once(synth_r
     assert cached.cache.misses == len(frames) and cached.cache.hits == len(keys) - len(frames)
     assert plain.cache.max_bytes == 0 and len(plain.cache) == 0
     # Cached arrays cannot be changed by a caller.
-    _, rgb, _, imap, depth = cached.cache.get(frames[0].key, lambda: None)
+    _, rgb, _, imap, depth = cached.cache.get(frames[0].key, lambda: None)[:5]
     assert not (rgb.flags.writeable or imap.flags.writeable or depth.flags.writeable)
 
 

@@ -56,10 +56,11 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
-from monodiff9d.data.augment import AugmentConfig, AugmentStreams, augment_training_sample
+from monodiff9d.data.augment import AugmentConfig, AugmentStreams, augment_training_sample, noisy_mask
 from monodiff9d.data.batch import ObjectBatch
 from monodiff9d.data.frames import FrameRef, GroundTruth
 from monodiff9d.data.samples import (
+    ObjectCrop,
     ObjectSample,
     SampleConfig,
     UnusableObject,
@@ -67,11 +68,13 @@ from monodiff9d.data.samples import (
     normalize_rgb,
     object_labels,
 )
-from monodiff9d.data.sources import DepthSource, Detection, MaskSource, SensorDepth, frame_depth
+from monodiff9d.data.sources import DepthSource, Detection, MaskSource, SensorDepth, frame_depth, match_masks
 from monodiff9d.geometry.camera import Intrinsics
 
 DEFAULT_SAMPLE = SampleConfig()
 DEFAULT_AUGMENT = AugmentConfig()
+#: What a training object without a matching detection does (``TrainingDataset(unmatched=...)``).
+UNMATCHED_CHOICES: tuple[str, ...] = ("gt", "drop")
 
 
 class SampleKey(NamedTuple):
@@ -142,6 +145,19 @@ class FrameCache:
 class TrainingDataset(Dataset):
     """Labelled per-object training samples of a list of frames (one random object per draw).
 
+    Which mask an object is cut out with (the labels are always the ground truth's):
+
+    * the ground-truth instance mask and label box (the default);
+    * with ``augment.mask_noise``, the ground-truth mask with a segmenter's error modes
+      (:func:`~monodiff9d.data.augment.noisy_mask`, from the sample's mask stream) and the noisy mask's box;
+    * with ``masks``, a mask source's detection (e.g. a segmenter run on the training images) matched to the
+      object by mask IoU >= 0.5 (:func:`~monodiff9d.data.sources.match_masks`, one-to-one, whatever the
+      detected class) and its box; an object without a match keeps its ground-truth mask
+      (``unmatched='gt'``) or is not drawn (``'drop'``: the draw passes to the frame's next object).
+
+    A noisy or detected mask with fewer than ``sample.min_points`` valid depth pixels in its crop window is
+    replaced by the ground-truth mask and box (which, as without them, needs one).
+
     Args:
         frames: the frames (e.g. :func:`monodiff9d.data.nocs.nocs_frames`); ground-truth masks
             and labels are used.
@@ -154,6 +170,8 @@ class TrainingDataset(Dataset):
         max_fallbacks: frames to move on to when a frame has no usable object.
         cache_bytes: decoded frames kept per process (:class:`FrameCache`; 0: decode every draw).
             The samples are identical either way.
+        masks: a mask source whose detections replace the ground-truth masks (see above); None: none.
+        unmatched: ``'gt'`` or ``'drop'``, for ``masks``.
     """
 
     def __init__(
@@ -167,9 +185,15 @@ class TrainingDataset(Dataset):
         model_extents: Mapping[str, np.ndarray] | None = None,
         max_fallbacks: int = 10,
         cache_bytes: int = 0,
+        masks: MaskSource | None = None,
+        unmatched: str = "gt",
     ) -> None:
         if len(frames) == 0:
             raise ValueError("TrainingDataset: no frames given")
+        if unmatched not in UNMATCHED_CHOICES:
+            raise ValueError(f"TrainingDataset: unmatched: expected one of {UNMATCHED_CHOICES}, got {unmatched!r}")
+        self.masks = masks
+        self.unmatched = unmatched
         self.cache = FrameCache(cache_bytes)
         self.frames = list(frames)
         self.depth = depth if depth is not None else SensorDepth()
@@ -189,37 +213,63 @@ class TrainingDataset(Dataset):
         key = _key(key)
         ss_object, ss_points, ss_aug = self.seed_sequence(key).spawn(3)
         rng_object, rng_points = np.random.default_rng(ss_object), np.random.default_rng(ss_points)
+        # Spawned once per draw (the children of ss_aug do not depend on when): the mask stream runs through
+        # the objects tried, the others start at the object used.
+        streams = AugmentStreams.from_seed(ss_aug)
         tried = []
         for attempt in range(self.max_fallbacks + 1):
             ref = self.frames[(key.frame + attempt) % len(self.frames)]
             tried.append(ref.key)
-            out = self._try_frame(ref, rng_object, rng_points, ss_aug)
+            out = self._try_frame(ref, rng_object, rng_points, streams)
             if out is not None:
                 return out
         raise ValueError(f"no usable object (with valid depth under its mask) in frames {tried}")
+
+    def _crop(self, frame: tuple, k: int, rng_points: np.random.Generator, streams: AugmentStreams) -> ObjectCrop:
+        """Object ``k``'s crop with the mask the dataset trains on (see the class docstring)."""
+        gt, rgb, intr, imap, depth, det_masks, det_boxes, matched = frame
+        mask = imap == gt.instance_ids[k]
+        box = tuple(int(v) for v in gt.bboxes[k])
+        other: tuple[np.ndarray, tuple[int, ...]] | None = None
+        if det_masks is not None:
+            if matched[k]:
+                other = det_masks[k], tuple(int(v) for v in det_boxes[k])
+            elif self.unmatched == "drop":
+                raise UnusableObject(f"object {k}: no detection matches it")
+        elif self.augment.mask_noise:
+            others = np.isin(imap, np.delete(np.asarray(gt.instance_ids), k)) if self.augment.mask_bleed_p > 0 else None
+            noise = noisy_mask(mask, streams.mask, self.augment, others)  # type: ignore[arg-type]
+            if noise.applied:
+                other = noise.mask, noise.box
+        if other is not None:
+            try:
+                return crop_object(
+                    rgb, depth, other[0], other[1], intr, rng_points, self.sample, min_points=self.sample.min_points
+                )
+            except UnusableObject:
+                pass  # too few points under the noisy / detected mask: the ground truth's
+        return crop_object(rgb, depth, mask, box, intr, rng_points, self.sample, min_points=1)  # type: ignore[arg-type]
 
     def _try_frame(
         self,
         ref: FrameRef,
         rng_object: np.random.Generator,
         rng_points: np.random.Generator,
-        ss_aug: np.random.SeedSequence,
+        streams: AugmentStreams,
     ) -> ObjectSample | None:
-        gt, rgb, intr, imap, depth = self.cache.get(ref.key, lambda: self._read_frame(ref))
+        frame = self.cache.get(ref.key, lambda: self._read_frame(ref))
+        gt = frame[0]
         if gt is None or len(gt) == 0:
             return None
         # The official code draws one object uniformly; an unusable one passes to the next of a
         # seeded permutation instead of a fresh random frame.
         for k in rng_object.permutation(len(gt)):
-            mask = imap == gt.instance_ids[k]
-            box = tuple(int(v) for v in gt.bboxes[k])
             try:
-                crop = crop_object(rgb, depth, mask, box, intr, rng_points, self.sample, min_points=1)  # type: ignore[arg-type]
+                crop = self._crop(frame, int(k), rng_points, streams)
             except UnusableObject:
                 continue
             R, t, size, handle = object_labels(gt, int(k), canonicalize=False)
             cid = int(gt.class_ids[k])
-            streams = AugmentStreams.from_seed(ss_aug)
             rgb_c, pts, R, t, size, _ = augment_training_sample(
                 crop.rgb, crop.points, R, t, size, cid, streams, self.augment
             )
@@ -239,13 +289,24 @@ class TrainingDataset(Dataset):
         return None
 
     def _read_frame(self, ref: FrameRef) -> tuple:
-        """``(gt, rgb, intrinsics, instance map, depth)``; the images are None for a frame without labels."""
+        """``(gt, rgb, intrinsics, instance map, depth, detected masks, their boxes, matched)``; the images are None
+        for a frame without labels, the last three without a mask source (else (K, H, W) bool, (K, 4) and (K,)
+        bool: object k's matched detection)."""
         gt = ref.read_ground_truth(self.model_extents)
         if gt is None or len(gt) == 0:
-            return gt, None, None, None, None
+            return gt, None, None, None, None, None, None, None
         rgb = ref.read_color()
         intr = ref.read_intrinsics()
-        return gt, rgb, intr, ref.read_instance_map(), frame_depth(self.depth, ref, rgb, intr)
+        imap = ref.read_instance_map()
+        det_masks = det_boxes = matched = None
+        if self.masks is not None:
+            dets = self.masks(ref, rgb)
+            gt_masks = np.stack([imap == i for i in gt.instance_ids])
+            found = match_masks(gt_masks, np.stack([d.mask for d in dets]) if dets else gt_masks[:0])
+            matched = found >= 0
+            det_masks = np.stack([dets[j].mask if j >= 0 else np.zeros(imap.shape, bool) for j in found])
+            det_boxes = np.array([dets[j].box if j >= 0 else (0, 0, 0, 0) for j in found], dtype=np.int64)
+        return gt, rgb, intr, imap, frame_depth(self.depth, ref, rgb, intr), det_masks, det_boxes, matched
 
 
 class MixedDataset(Dataset):

@@ -88,6 +88,34 @@ def check_mask_shape(mask_shape: tuple[int, ...], rgb: np.ndarray, what: str) ->
         raise ValueError(f"{what}: masks are {w}x{h} but the image is {rgb.shape[1]}x{rgb.shape[0]}")
 
 
+def match_masks(gt_masks: np.ndarray, masks: np.ndarray, min_iou: float = 0.5) -> np.ndarray:
+    """Each ground-truth mask's detection: ``(K,)`` indices into ``masks`` (-1: unmatched).
+
+    Greedy one-to-one in decreasing mask IoU over the pairs with IoU >= ``min_iou``, whatever the classes (the
+    training labels keep the ground truth's class; only the mask is the detection's).
+
+    Args:
+        gt_masks: (K, H, W) bool; masks: (M, H, W) bool.
+    """
+    K, M = len(gt_masks), len(masks)
+    out = np.full(K, -1, dtype=np.int64)
+    if K == 0 or M == 0:
+        return out
+    a = np.asarray(gt_masks, bool).reshape(K, -1).astype(np.float32)
+    b = np.asarray(masks, bool).reshape(M, -1).astype(np.float32)
+    inter = a @ b.T
+    union = a.sum(1)[:, None] + b.sum(1)[None, :] - inter
+    iou = np.where(union > 0, inter / np.maximum(union, 1.0), 0.0)
+    taken = np.zeros(M, dtype=bool)
+    for flat in np.argsort(-iou, axis=None, kind="stable"):
+        k, j = divmod(int(flat), M)
+        if iou[k, j] < min_iou:
+            break
+        if out[k] < 0 and not taken[j]:
+            out[k], taken[j] = j, True
+    return out
+
+
 class GroundTruthMasks:
     """The labelled instances of a frame, in label order.
 
