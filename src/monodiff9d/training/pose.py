@@ -35,10 +35,11 @@ import torch
 from torch import nn
 
 from monodiff9d.config_check import check_types, show
-from monodiff9d.data.augment import AUGMENT_MODES, AugmentConfig
+from monodiff9d.data.augment import AUGMENT_MODES, MASK_NOISE_FIELDS, AugmentConfig
 from monodiff9d.data.batch import ObjectBatch
 from monodiff9d.data.frames import DATA_ENV
 from monodiff9d.data.loaders import (
+    UNMATCHED_CHOICES,
     MixedBatchSampler,
     MixedDataset,
     TestDataset,
@@ -57,6 +58,7 @@ from monodiff9d.model.config import ModelConfig
 from monodiff9d.model.network import MonoDiff9DNet
 from monodiff9d.model.pose import pack_pose
 from monodiff9d.model.weights import TRAIN_FORMAT, save_checkpoint
+from monodiff9d.perception.registry import MASK_BACKENDS
 from monodiff9d.perception.selection import (
     check_depth_name,
     check_mask_name,
@@ -82,6 +84,9 @@ __all__ = [
 # --------------------------------------------------------------------------------------------------------------
 # The config
 # --------------------------------------------------------------------------------------------------------------
+
+#: The training mask choices that are not backends (see :class:`DataConfig`).
+TRAIN_MASKS: tuple[str, ...] = ("gt", "gt_noisy")
 
 
 @dataclass(frozen=True)
@@ -139,7 +144,20 @@ class DataConfig:
     ``val_masks_dir``), ``'auto'``: Mask R-CNN for REAL275 test and CAMERA25 val (the published
     protocol), ground truth otherwise (the generated scenes have no detections); or any mask backend
     of :mod:`monodiff9d.perception.registry` (``maskrcnn``, ``mask-files``, ...) with its options in
-    ``val_masks_options``. Training always uses the ground-truth masks (the targets need them).
+    ``val_masks_options``.
+
+    ``train_masks``: the masks the training crops and points are cut out with (the labels are always the ground
+    truth's). ``'gt'``: the ground-truth masks (the paper's recipe, the default). ``'gt_noisy'``: ground truth with
+    mask noise, the segmenter's error modes (eroded/dilated and jittered boundaries, dropped thin parts, holes,
+    bleeding into the background and other objects, the box from the noisy mask; see
+    :class:`~monodiff9d.data.augment.AugmentConfig`, whose defaults are calibrated against the NOCS Mask R-CNN on
+    REAL275), with any of its ``mask_*`` fields set in ``train_masks_options`` (e.g. ``{mask_noise_p: 0.5}``).
+    Or a mask backend (``synthetic-trained``, ``mask-files``, ``nocs-results`` where results exist for the
+    training split, ...) with its options in ``train_masks_options``: each ground-truth object takes the detection
+    it matches by mask IoU >= 0.5 (one-to-one, whatever the class), and an object without one keeps its
+    ground-truth mask (``train_masks_unmatched: gt``) or is not drawn (``drop``). A noisy or detected mask with too
+    few valid depth pixels (fewer than the test-time ``min_points``) gives way to the ground truth's. A segmenter
+    runs in every DataLoader worker (decoded frames, detections included, are kept by the frame cache).
     """
 
     synthetic_root: str | None = None
@@ -165,6 +183,9 @@ class DataConfig:
     #: Decoded training frames kept in memory per process (each DataLoader worker has its own), in
     #: MiB; 0: decode every draw. Samples are identical either way (see data.loaders.FrameCache).
     frame_cache_mb: int = 1024
+    train_masks: str = "gt"  # 'gt', 'gt_noisy' (ground truth with mask noise) or a mask backend name
+    train_masks_options: dict[str, Any] = field(default_factory=dict)
+    train_masks_unmatched: str = "gt"  # a mask backend's unmatched objects: 'gt' (their own mask) or 'drop'
 
     def __post_init__(self) -> None:
         check_types(self, "data.", {"batch_sizes": "a list of non-negative integers with a positive sum"})
@@ -179,7 +200,7 @@ class DataConfig:
             raise ValueError(f"data.num_workers: expected >= 0, got {self.num_workers}")
         if not isinstance(self.frame_cache_mb, int) or isinstance(self.frame_cache_mb, bool) or self.frame_cache_mb < 0:
             raise ValueError(f"data.frame_cache_mb: expected a whole number of MiB >= 0, got {self.frame_cache_mb!r}")
-        for name in ("depth_options", "val_masks_options"):
+        for name in ("depth_options", "val_masks_options", "train_masks_options"):
             value = getattr(self, name)
             if not isinstance(value, Mapping) or not all(isinstance(k, str) for k in value):
                 raise ValueError(f"data.{name}: expected a mapping of option names to values, got {value!r}")
@@ -190,6 +211,59 @@ class DataConfig:
         )
         if self.val_frames is not None and self.val_frames < 1:
             raise ValueError(f"data.val_frames: expected a positive integer or null, got {self.val_frames}")
+        self.train_augment()  # checks train_masks and its options
+        if self.train_masks_unmatched not in UNMATCHED_CHOICES:
+            raise ValueError(
+                f"data.train_masks_unmatched: expected one of {list(UNMATCHED_CHOICES)}, "
+                f"got {self.train_masks_unmatched!r}"
+            )
+
+    def train_augment(self) -> AugmentConfig:
+        """The training augmentations: ``augment``'s, with the mask noise of ``train_masks: gt_noisy``.
+
+        Raises:
+            ValueError: ``train_masks`` is none of its choices, or ``train_masks_options`` does not fit it.
+        """
+        augment = AugmentConfig.disabled() if self.augment == "none" else AugmentConfig(mode=self.augment)
+        name, options = self.train_masks, self.train_masks_options
+        if name not in TRAIN_MASKS and name not in MASK_BACKENDS:
+            raise ValueError(
+                f"data.train_masks: expected one of {list(TRAIN_MASKS)} or a mask backend "
+                f"({', '.join(sorted(MASK_BACKENDS))}), got {name!r}"
+            )
+        if name == "gt" and options:
+            raise ValueError(f"data.train_masks_options: 'gt' takes no options, got {options}")
+        if name != "gt_noisy":
+            return augment
+        unknown = sorted(set(options) - set(MASK_NOISE_FIELDS))
+        if unknown:
+            raise ValueError(
+                f"data.train_masks_options: 'gt_noisy' takes the mask-noise fields {list(MASK_NOISE_FIELDS)}, "
+                f"got {unknown}"
+            )
+        values = {}
+        for k, v in options.items():
+            pair = isinstance(getattr(augment, k), tuple)
+            v = tuple(v) if pair and isinstance(v, list) else v
+            items = v if pair and isinstance(v, tuple) and len(v) == 2 else (v,) if not pair else ()
+            if not items or not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in items):
+                what = "a pair of numbers [min, max]" if pair else "a number"
+                raise ValueError(f"data.train_masks_options.{k}: expected {what}, got {show(v)}")
+            values[k] = tuple(float(x) for x in v) if pair else float(v)
+        try:
+            return dataclasses.replace(augment, mask_noise=True, **values)
+        except ValueError as e:
+            raise ValueError(str(e).replace("AugmentConfig.", "data.train_masks_options.", 1)) from None
+
+    def train_mask_source(self):
+        """The mask source of ``train_masks`` when it names a backend (None for ``gt`` and ``gt_noisy``)."""
+        if self.train_masks in TRAIN_MASKS:
+            return None
+        return masks_for_frames(
+            self.train_masks,
+            self.train_masks_options,
+            keys=("data.train_masks", "data.train_masks_options", "data.train_masks_dir"),
+        )
 
     def resolved(self, environ: Mapping[str, str] | None = None) -> DataConfig:
         """A copy with every enabled source's null root taken from ``$MONODIFF9D_DATA`` (when set).
@@ -298,7 +372,8 @@ def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDa
     reads its split's ``obj_models`` pickle when present, so SPD-style labels without sizes work.
     """
     cfg = cfg.resolved()
-    augment = None if cfg.augment == "none" else AugmentConfig(mode=cfg.augment)
+    augment = cfg.train_augment()
+    masks = cfg.train_mask_source()
     splits = training_splits(cfg)
     depth = depth_for_frames(cfg.depth, cfg.depth_options)
     sources = []
@@ -313,6 +388,8 @@ def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDa
                 seed=seed + offset,
                 model_extents=extents,
                 cache_bytes=cfg.frame_cache_mb * 2**20,
+                masks=masks,
+                unmatched=cfg.train_masks_unmatched,
             )
         )
     sizes = list(cfg.batch_sizes)
