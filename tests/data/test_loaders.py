@@ -261,3 +261,133 @@ def test_frame_cache_evicts_least_recently_used_past_its_budget():
     assert FrameCache(10).get("x", lambda: (np.zeros(100, np.uint8),))[0].size == 100  # too big: not kept
     with pytest.raises(ValueError, match="max_bytes"):
         FrameCache(-1)
+
+
+# ----------------------------------------------------------------------------------------------
+# The masks training crops with: ground truth, ground truth with mask noise, a mask source.
+# ----------------------------------------------------------------------------------------------
+
+
+def _todays_sample(ds: TrainingDataset, key: SampleKey):
+    """A training draw as the loader built it before the mask noise existed (ground-truth masks, the four
+    augmentation streams), from the dataset's seeds: ``(rgb, points, R, t, size, index)``."""
+    from monodiff9d.data.augment import AugmentStreams, augment_training_sample
+    from monodiff9d.data.samples import crop_object, normalize_rgb, object_labels
+
+    ss_object, ss_points, ss_aug = ds.seed_sequence(key).spawn(3)
+    rng_object, rng_points = np.random.default_rng(ss_object), np.random.default_rng(ss_points)
+    ref = ds.frames[key.frame]
+    gt, imap, rgb = ref.read_ground_truth(), ref.read_instance_map(), ref.read_color()
+    depth, intr = ref.read_sensor_depth(), ref.read_intrinsics()
+    k = int(rng_object.permutation(len(gt))[0])  # every object of these frames is usable
+    mask, box = imap == gt.instance_ids[k], tuple(int(v) for v in gt.bboxes[k])
+    crop = crop_object(rgb, depth, mask, box, intr, rng_points, ds.sample, min_points=1)
+    R, t, size, _ = object_labels(gt, k, canonicalize=False)
+    streams = AugmentStreams(*(np.random.default_rng(s) for s in ss_aug.spawn(4)))
+    out = augment_training_sample(crop.rgb, crop.points, R, t, size, int(gt.class_ids[k]), streams, ds.augment)
+    return normalize_rgb(out[0]), *out[1:5], k
+
+
+@pytest.mark.parametrize("mode", ["official", "consistent"])
+def test_mask_noise_off_or_never_firing_is_todays_sample_bitwise(real_frames, mode):
+    aug = AugmentConfig(mode=mode, box_scale_p=0.5, rigid_p=0.5)
+    off = TrainingDataset(real_frames, augment=aug, seed=2)
+    never = TrainingDataset(real_frames, augment=replace(aug, mask_noise=True, mask_noise_p=0.0), seed=2)
+    for slot in range(6):
+        key = SampleKey(0, 0, 1, slot)
+        rgb, points, R, t, size, k = _todays_sample(off, key)
+        for s in (off[key], never[key]):
+            assert s.index == k
+            got = (s.rgb, s.points, s.rotation, s.translation, s.size)
+            for a, b in zip(got, (rgb, points, R, t, size), strict=True):
+                np.testing.assert_array_equal(a, np.asarray(b, dtype=np.float32))
+
+
+def _noisy_mask_of(ds: TrainingDataset, key: SampleKey, gt, imap):
+    """The noisy mask the draw ``key`` cropped with (its first object, usable in these frames)."""
+    from monodiff9d.data.augment import AugmentStreams, noisy_mask
+
+    ss_object, _, ss_aug = ds.seed_sequence(key).spawn(3)
+    k = int(np.random.default_rng(ss_object).permutation(len(gt))[0])
+    others = np.isin(imap, np.delete(np.asarray(gt.instance_ids), k))
+    return k, noisy_mask(imap == gt.instance_ids[k], AugmentStreams.from_seed(ss_aug).mask, ds.augment, others)
+
+
+def test_points_and_crop_come_from_under_the_noisy_mask_and_the_labels_stay(real_frames):
+    from monodiff9d.data.samples import square_crop_window
+
+    ref = real_frames[0]
+    gt, imap = ref.read_ground_truth(), ref.read_instance_map()
+    aug = AugmentConfig(box_scale_p=1.0, rigid_p=1.0)  # every label-changing draw fires
+    clean = TrainingDataset(real_frames, augment=aug, seed=4)
+    grow = TrainingDataset(real_frames, augment=replace(aug, mask_noise=True, mask_offset_range=(0.06, 0.1)), seed=4)
+    shrink = TrainingDataset(real_frames, augment=replace(aug, mask_noise=True), seed=4)
+    outside = 0
+    for slot in range(8):
+        key = SampleKey(0, 0, 0, slot)
+        c = clean[key]
+        for ds in (grow, shrink):
+            s = ds[key]
+            k, noise = _noisy_mask_of(ds, key, gt, imap)
+            assert s.index == c.index == k and noise.applied
+            rows, cols = s.pixels.T
+            assert noise.mask[rows, cols].all()  # every point under the noisy mask
+            assert s.window == square_crop_window(noise.box, imap.shape)  # the crop follows the noisy box
+            # The labels are the ground truth's, augmented by the same draws as without the noise.
+            np.testing.assert_array_equal(s.rotation, c.rotation)
+            np.testing.assert_array_equal(s.translation, c.translation)
+            np.testing.assert_array_equal(s.size, c.size)
+            assert s.category == c.category and not np.array_equal(s.points, c.points)
+            if ds is grow:
+                outside += int((imap[rows, cols] != gt.instance_ids[k]).sum())
+    assert outside > 0  # a dilated mask samples points off the object (background, other objects)
+
+
+def test_too_few_points_under_the_noisy_mask_fall_back_to_the_ground_truth(real_frames):
+    # No noisy mask has a million valid pixels: every draw takes the ground-truth mask (which needs one),
+    # exactly the sample without the noise.
+    sample = SampleConfig(min_points=10**6)
+    clean = TrainingDataset(real_frames, sample=sample, seed=1)
+    noisy = TrainingDataset(real_frames, sample=sample, augment=AugmentConfig(mask_noise=True), seed=1)
+    for slot in range(4):
+        a, b = clean[SampleKey(0, 0, 0, slot)], noisy[SampleKey(0, 0, 0, slot)]
+        np.testing.assert_array_equal(a.points, b.points)
+        np.testing.assert_array_equal(a.rgb, b.rgb)
+
+
+def test_match_masks_is_greedy_one_to_one_above_the_threshold():
+    from monodiff9d.data.sources import match_masks
+
+    g = np.zeros((3, 10, 10), bool)
+    g[0, :5, :5] = g[1, :5, 3:8] = g[2, 8:, 8:] = True
+    d = np.zeros((2, 10, 10), bool)
+    d[0, :5, :4] = True  # IoU 0.8 with object 0, 0.1 with object 1
+    d[1, :5, 2:8] = True  # IoU 0.83 with object 1, 0.27 with object 0
+    assert list(match_masks(g, d)) == [0, 1, -1]
+    assert list(match_masks(g, d[:1])) == [0, -1, -1]
+    assert list(match_masks(g, d, min_iou=0.82)) == [-1, 1, -1]
+    assert list(match_masks(g, d[:0])) == [-1, -1, -1]
+
+
+@pytest.mark.parametrize("unmatched", ["gt", "drop"])
+def test_training_on_a_mask_source_matched_to_the_ground_truth(real_frames, unmatched):
+    """The NOCS Mask R-CNN masks of the real frame: 6 of its 7 objects matched, the laptop (6) missed."""
+    from monodiff9d.data.nocs import read_mrcnn
+
+    ref = real_frames[0]
+    gt, imap = ref.read_ground_truth(), ref.read_instance_map()
+    det = read_mrcnn(MrcnnMasks().path(ref))
+    found = [2, 1, 3, 0, 4, 5, -1]
+    ds = TrainingDataset(real_frames, masks=MrcnnMasks(), unmatched=unmatched, seed=0, cache_bytes=2**28)
+    seen = set()
+    for slot in range(40):
+        s = ds[SampleKey(0, 0, 0, slot)]
+        seen.add(s.index)
+        rows, cols = s.pixels.T
+        j = found[s.index]
+        under = det.masks[j] if j >= 0 else imap == gt.instance_ids[s.index]
+        assert under[rows, cols].all()
+        assert s.category == int(gt.class_ids[s.index])  # the labels stay the ground truth's
+    assert seen == ({0, 1, 2, 3, 4, 5, 6} if unmatched == "gt" else {0, 1, 2, 3, 4, 5})
+    with pytest.raises(ValueError, match=r"unmatched: expected one of \('gt', 'drop'\), got 'keep'"):
+        TrainingDataset(real_frames, masks=MrcnnMasks(), unmatched="keep")

@@ -141,3 +141,92 @@ def test_a_bad_set_is_one_usage_line(command, value, message, capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert f"monodiff9d {command}: error: argument --set: " in err and message in err and "Traceback" not in err
+
+
+# The masks the pose network trains on (data.train_masks).
+
+
+@pytest.mark.parametrize(
+    ("kw", "message"),
+    [
+        ({"train_masks": "noisy"}, r"data\.train_masks: expected one of \['gt', 'gt_noisy'\] or a mask backend \("),
+        ({"train_masks": "mrcnn"}, r"data\.train_masks: .*synthetic-trained\), got 'mrcnn'"),
+        ({"train_masks": 3}, r"data\.train_masks: expected a string, got 3"),
+        ({"train_masks_options": {"mask_noise_p": 0.5}}, r"data\.train_masks_options: 'gt' takes no options"),
+        (
+            {"train_masks": "gt_noisy", "train_masks_options": {"brightness": 0.1}},
+            r"data\.train_masks_options: 'gt_noisy' takes the mask-noise fields \['mask_noise_p', .*\['brightness'\]",
+        ),
+        (
+            {"train_masks": "gt_noisy", "train_masks_options": {"mask_noise_p": 1.5}},
+            r"data\.train_masks_options\.mask_noise_p: expected a probability in \[0, 1\], got 1\.5",
+        ),
+        (
+            {"train_masks": "gt_noisy", "train_masks_options": {"mask_offset_range": 0.1}},
+            r"data\.train_masks_options\.mask_offset_range: expected a pair of numbers \[min, max\], got 0\.1",
+        ),
+        (
+            {"train_masks": "gt_noisy", "train_masks_options": {"mask_jitter": "big"}},
+            r"data\.train_masks_options\.mask_jitter: expected a number, got 'big'",
+        ),
+        (
+            {"train_masks_unmatched": "keep"},
+            r"data\.train_masks_unmatched: expected one of \['gt', 'drop'\], got 'keep'",
+        ),
+    ],
+)
+def test_train_masks_choices_are_checked(kw, message):
+    from monodiff9d.training.pose import DataConfig
+
+    with pytest.raises(ValueError, match=message):
+        DataConfig(**kw)
+
+
+def test_train_masks_reach_the_training_datasets(tiny_synth):
+    from dataclasses import replace
+
+    import numpy as np
+
+    from monodiff9d.data.loaders import SampleKey
+    from monodiff9d.data.sources import GroundTruthMasks
+    from monodiff9d.training.pose import DataConfig, build_training_datasets
+
+    base = DataConfig(synthetic_root=str(tiny_synth), real_dataset=None, batch_sizes=(4,), num_workers=0)
+    assert base.train_masks == "gt" and not base.train_augment().mask_noise  # the default is unchanged
+    (gt,), _ = build_training_datasets(base, 0)
+    assert gt.masks is None and not gt.augment.mask_noise
+    options = {"mask_noise_p": 0.5, "mask_offset_range": [-0.1, 0.0]}
+    noisy_cfg = PoseTrainConfig.from_dict(
+        {"data": {**base.__dict__, "train_masks": "gt_noisy", "train_masks_options": options}}
+    ).data
+    (noisy,), _ = build_training_datasets(noisy_cfg, 0)
+    assert noisy.augment == replace(gt.augment, mask_noise=True, mask_noise_p=0.5, mask_offset_range=(-0.1, 0.0))
+    (bare,), _ = build_training_datasets(replace(noisy_cfg, augment="none"), 0)
+    assert bare.augment.mask_noise and not (bare.augment.color_jitter or bare.augment.rigid)
+    changed = 0
+    for slot in range(6):
+        a, b = gt[SampleKey(0, slot % len(gt), 0, slot)], noisy[SampleKey(0, slot % len(gt), 0, slot)]
+        assert a.index == b.index and a.frame_key == b.frame_key
+        for f in ("rotation", "translation", "size"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+        changed += not np.array_equal(a.points, b.points)
+    assert changed > 0
+    # A mask backend: here the ground truth's own masks, every object matched to itself: the samples of 'gt'.
+    (by_name,), _ = build_training_datasets(replace(base, train_masks="ground-truth"), 0)
+    assert isinstance(by_name.masks, GroundTruthMasks) and by_name.unmatched == "gt"
+    for slot in range(3):
+        key = SampleKey(0, slot, 0, slot)
+        np.testing.assert_array_equal(by_name[key].points, gt[key].points)
+
+
+def test_a_run_trains_on_noisy_masks(tiny_synth, tmp_path):
+    import torch
+    from test_pose import pose_trainer, tiny_config
+
+    from monodiff9d.training.pose import DataConfig
+
+    data = DataConfig(
+        synthetic_root=str(tiny_synth), real_dataset=None, batch_sizes=(4,), num_workers=0, train_masks="gt_noisy"
+    )
+    logs = pose_trainer(tiny_config(tiny_synth, tmp_path / "r", data=data, max_steps=2)).fit()
+    assert len(logs) == 2 and all(torch.isfinite(torch.tensor(s.loss)) for s in logs)

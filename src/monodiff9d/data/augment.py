@@ -502,9 +502,10 @@ def noisy_mask(
     if not fire or area == 0:
         return MaskNoise(mask, _box(mask))
     a = math.sqrt(area)
-    # Work in a window around the object that holds every pixel the noise can reach.
+    # Work in a window around the object that holds every pixel the noise can reach (whatever fires, so that the
+    # noise fields, drawn over the window, do not depend on which operations are on).
     reach = max(abs(config.mask_offset_range[0]), abs(config.mask_offset_range[1])) + 4.0 * config.mask_jitter
-    reach += 2.0 * config.mask_bleed_range[1] if config.mask_bleed_p > 0 else 0.0
+    reach += 2.0 * config.mask_bleed_range[1]
     pad = math.ceil(a * reach) + 2
     y1, x1, y2, x2 = _box(mask)
     H, W = mask.shape
