@@ -1,13 +1,13 @@
 """The mask noise of training (``data.train_masks: gt_noisy``) against a real segmenter's errors.
 
-    python benchmarks/mask_noise.py [--draws 200] [--segmenter weights/segmenter.pt] [--write]
+    python benchmarks/mask_noise.py [--draws 200] [--segmenter weights/segmenter.pt] [--no-write]
 
 On the REAL275 frame beside the checkout (``../shared/data/real275``, ``Real/test/scene_4/0004``): every
 ground-truth object's best mask (by IoU) among the NOCS Mask R-CNN results, and among the release synthetic
 segmenter's instances with ``--segmenter``; then ``--draws`` draws of the default noise
 (:func:`monodiff9d.data.augment.noisy_mask`) on each ground-truth mask. Per object: IoU, boundary F-score at 2 px,
 mean boundary distance (px and in units of ``sqrt(area)``), over- and under-segmentation (fractions of the
-object's area). ``--write`` puts the tables into docs/benchmarks.md.
+object's area). The tables go into docs/benchmarks.md (``--no-write``: printed only).
 """
 
 from __future__ import annotations
@@ -82,8 +82,14 @@ def main() -> int:
     ap.add_argument("--root", type=Path, default=SHARED / "data" / "real275")
     ap.add_argument("--draws", type=int, default=200)
     ap.add_argument("--segmenter", type=Path, default=None, help="the release synthetic segmenter (segmenter.pt)")
-    ap.add_argument("--write", action="store_true", help="write the section of docs/benchmarks.md")
+    ap.add_argument("--no-write", action="store_true", help="print only; leave docs/benchmarks.md as it is")
     args = ap.parse_args()
+    if args.draws < 1:
+        ap.error(f"--draws {args.draws}: expected at least 1")
+    if args.segmenter is not None and not args.segmenter.is_file():
+        ap.error(f"--segmenter {args.segmenter}: no such file")
+    if not (args.root / "mrcnn_results").is_dir():
+        ap.error(f"--root {args.root}: no REAL275 frame with mrcnn_results there")
 
     ref = nocs_frames(args.root, "Real", "test", discover=True)[0]
     gt, imap = ref.read_ground_truth(), ref.read_instance_map()
@@ -118,8 +124,15 @@ def main() -> int:
     parts.append("IoU quantiles 10 / 50 / 90 %: " + "; ".join(summary) + ".")
     text = "\n\n".join(parts)
     print(text)
-    if args.write:
-        body = "## Training mask noise against a real segmenter (`benchmarks/mask_noise.py`)\n\n" + text
+    if not args.no_write:
+        run = f"`python benchmarks/mask_noise.py --draws {args.draws}" + (
+            " --segmenter SEGMENTER.pt`" if args.segmenter else "`"
+        )
+        body = (
+            "## Training mask noise against a real segmenter (`benchmarks/mask_noise.py`)\n\n"
+            f"{run}: the masks of `data.train_masks: gt_noisy` (`AugmentConfig.mask_*` defaults) against the "
+            "NOCS Mask R-CNN's (and the release synthetic segmenter's) on one real frame.\n\n" + text
+        )
         update_section("mask_noise", body)
     return 0
 

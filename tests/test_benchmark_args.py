@@ -22,6 +22,8 @@ CASES = [
     ("accuracy.py", ["--budget-minutes", "nan"], "--budget-minutes nan: expected a finite number"),
     ("accuracy.py", ["--steps", "0"], "--steps 0: expected at least 1 training step"),
     ("accuracy.py", ["--report"], "no finished runs in"),
+    ("mask_noise.py", ["--draws", "0"], "--draws 0: expected at least 1"),
+    ("mask_noise.py", ["--segmenter", "no/such.pt"], "--segmenter no/such.pt: no such file"),
 ]
 
 

@@ -103,11 +103,14 @@ class AugmentConfig:
             (0.020-0.047 a), boundary F-score at 2 px 0.55-0.95, over-segmentation 0-3 % and
             under-segmentation 5-18 % of the object's area (the errors are a thin band at the boundary,
             at most 4-6 px from it; IoU quantiles 10/50/90 % 0.82/0.855/0.92). On that frame's 7
-            ground-truth masks (200 draws each) the default noise gives IoU quantiles 0.77/0.857/0.92 (min
-            0.56) and, per object, median boundary distances 0.032-0.037 a, over-segmentation 0.5-1.7 % and
-            under-segmentation 12-14 %: the bulk resembles the real masks, and the rarer thin-part, hole and
-            bleeding draws make the tail the release synthetic segmenter shows on the same frame (2 of 7
-            matched, at 0.89 and 0.82, its laptop mask 9 % over; a can at 0.42, unmatched).
+            ground-truth masks (200 draws each) the default noise gives IoU quantiles 0.76/0.855/0.92 (min
+            0.63) and, per object, median boundary distances 0.031-0.038 a, over-segmentation 0.2-1.8 % and
+            under-segmentation 11-15 %: the bulk (boundary offset and jitter) resembles the real masks. The
+            Mask R-CNN shows no thin-part, hole or bleeding error on that frame, so their probabilities and
+            sizes are not calibrated by it: they are a tail (about one draw in three has one) of the kind the
+            release synthetic segmenter shows on the same frame (2 of 7 matched, at 0.89 and 0.82, its laptop
+            mask 9 % over; a can at 0.42, unmatched). One frame and six objects are thin evidence: redo the
+            comparison on more REAL275 test frames when they are at hand.
     """
 
     mode: str = "official"
