@@ -13,6 +13,7 @@ from PIL import Image
 
 from monodiff9d.cli import synth as synth_cli
 from monodiff9d.data.codecs import read_mask, read_meta
+from monodiff9d.data.nocs import read_frame_camera
 from monodiff9d.data.synthetic import CATEGORY_NAMES, SynthConfig, coord_png_to_nocs, generate, make_object
 from monodiff9d.geometry.camera import CAMERA25, REAL275, Intrinsics, backproject
 from monodiff9d.geometry.rotations import rotation_about_y
@@ -22,7 +23,8 @@ SMALL = {"scenes": 2, "frames_per_scene": 3, "objects": (3, 6), "seed": 7}
 
 
 def check_frame(scene_dir: Path, frame: str, intr: Intrinsics) -> dict[int, dict[str, float]]:
-    """The frame checks; returns per instance id the errors for the caller's tolerances.
+    """The frame checks; returns per instance id the errors for the caller's tolerances (``intr``: the camera unless
+    the frame records its own).
 
     Asserts that the mask ids, the meta lines and the label agree and that each label box is the
     mask's bounding box. Returns per instance: the median and 95th percentile distance (metres)
@@ -32,7 +34,11 @@ def check_frame(scene_dir: Path, frame: str, intr: Intrinsics) -> dict[int, dict
     label = load_pickle(scene_dir / f"{frame}_label.pkl")
     meta = read_meta(scene_dir / f"{frame}_meta.txt")
     mask = read_mask(scene_dir / f"{frame}_mask.png")
-    depth_png = Image.open(scene_dir / f"{frame}_depth.png")
+    # A generated frame's exact depth and its own camera, where the generator wrote them (sensor effects, jitter).
+    clean = scene_dir / f"{frame}_depth_clean.png"
+    depth_png = Image.open(clean if clean.is_file() else scene_dir / f"{frame}_depth.png")
+    record = scene_dir / f"{frame}_files.json"
+    intr = (read_frame_camera(record) if record.is_file() else None) or intr
     coord_png = Image.open(scene_dir / f"{frame}_coord.png")
     assert mask.dtype == np.uint8 and depth_png.mode == "I;16" and coord_png.mode == "RGB"
     depth = np.array(depth_png).astype(np.float64) / 1000.0

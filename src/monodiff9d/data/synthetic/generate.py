@@ -3,16 +3,21 @@
 Output layout under ``out_dir`` (the NOCS/SPD one)::
 
     CAMERA/<split>/<scene:05d>/<frame:04d>_{color,depth,mask,coord}.png, _meta.txt, _label.pkl
-    CAMERA/<split>/<scene:05d>/<frame:04d>_files.json   the frame's record (sizes, sha256), written last
+    CAMERA/<split>/<scene:05d>/<frame:04d>_depth_clean.png   the exact depth, when the depth has sensor effects
+    CAMERA/<split>/<scene:05d>/<frame:04d>_files.json   the frame's record (sizes, sha256, camera), written last
     CAMERA/<split>_list.txt          frames with at least one instance, as '<split>/<scene>/<frame>'
     obj_models/camera_<split>.pkl    model name -> (model_points, 3) float64 NOCS points
     dataset.json                     generator version, seed, parameters and counts per split
 
-Random streams: scene ``i`` draws its layout from ``SeedSequence(seed, spawn_key=(split, i, 0))``,
-its model points from ``(split, i, 1)`` and frame ``j`` from ``(split, i, 2, j)``, so the data
-do not depend on the number of workers, on the order scenes finish, nor on resuming.
+Random streams (``SeedSequence(seed, spawn_key=(split, i, ...))`` for scene ``i``): the objects,
+materials, table and backdrop from ``(split, i, 0)``, the model points from ``(split, i, 1)``, the
+room and distractors from ``(split, i, 3)``; frame ``j``'s camera pose and lights from
+``(split, i, 2, j)``, its intrinsics from ``(split, i, 4, j)``, its sensor depth from
+``(split, i, 5, j)`` and its colour-camera effects from ``(split, i, 6, j)``. So the data do not
+depend on the number of workers, on the order scenes finish, nor on resuming; and turning, say,
+the distractors or the image noise off leaves every other draw as it was.
 
-A frame is complete when its record exists and its six files match it; a rerun verifies every
+A frame is complete when its record exists and its files match it; a rerun verifies every
 frame and re-renders the others (the same bytes, as the streams are fixed). An interrupt (SIGINT,
 or SIGTERM to the calling process) stops the workers at once and removes what they left half
 done (:class:`Interrupted`), so the folder holds only complete frames and a rerun resumes.
@@ -42,7 +47,16 @@ from monodiff9d.data.frames import BACKGROUND_ID
 from monodiff9d.data.samples import mask_box
 from monodiff9d.data.synthetic.config import GENERATOR_VERSION, SPLITS, SynthConfig
 from monodiff9d.data.synthetic.render import Renderer, RenderOutput
-from monodiff9d.data.synthetic.scene import Scene, View, build_scene, draw_items, object_pose, sample_view
+from monodiff9d.data.synthetic.scene import (
+    Scene,
+    View,
+    build_scene,
+    draw_items,
+    frame_intrinsics,
+    object_pose,
+    sample_view,
+)
+from monodiff9d.data.synthetic.sensor import camera_image, sensor_depth
 from monodiff9d.data.synthetic.writer import (
     FrameState,
     depth_to_png_array,
@@ -175,31 +189,45 @@ def frame_label(config: SynthConfig, scene: Scene, view: View, out: RenderOutput
 
 
 def render_frame_files(
-    config: SynthConfig, scene: Scene, view: View, renderer: Renderer
+    config: SynthConfig,
+    scene: Scene,
+    view: View,
+    renderer: Renderer,
+    depth_rng: np.random.Generator,
+    image_rng: np.random.Generator,
 ) -> tuple[dict[str, bytes], dict[str, Any]]:
-    """Render one frame and encode its six files; returns (suffix -> bytes, label)."""
-    out = renderer.render(draw_items(scene, view), view.lighting, scene.background)
+    """Render one frame and encode its files; returns (suffix -> bytes, label).
+
+    The label, mask, NOCS map and ``depth_clean.png`` come from the exact render; ``color.png`` is the render
+    through the colour-camera effects (``image_rng``), ``depth.png`` the sensor depth (``depth_rng``), which is the
+    exact depth, and the only depth file, when the config has no depth effects.
+    """
+    out = renderer.render(draw_items(scene, view), view.lighting, scene.background, view.intrinsics)
     label, mask = frame_label(config, scene, view, out)
     lvl = config.png_compress_level
     valid = mask != BACKGROUND_ID
     meta = [
         (i, int(c), n) for i, c, n in zip(label["instance_ids"], label["class_ids"], label["model_list"], strict=True)
     ]
+    exact_depth = encode_png(depth_to_png_array(out.depth), lvl)
     files = {
-        "color.png": encode_png(out.rgb, lvl),
-        "depth.png": encode_png(depth_to_png_array(out.depth), lvl),
+        "color.png": encode_png(camera_image(out.rgb, config, image_rng), lvl),
+        "depth.png": exact_depth,
         "mask.png": encode_png(mask, lvl),
         "coord.png": encode_png(nocs_to_coord_array(out.nocs, valid), lvl),
         "meta.txt": encode_meta(meta),
         "label.pkl": encode_label(label),
     }
+    if config.sensor_depth:
+        files["depth.png"] = encode_png(depth_to_png_array(sensor_depth(out.depth, out.rgb, config, depth_rng)), lvl)
+        files["depth_clean.png"] = exact_depth
     return files, label
 
 
 def generate_scene(out_dir: str | Path, config: SynthConfig, scene_index: int) -> SceneResult:
     """Build scene ``scene_index``, verify its frames against their records and (re)write the others."""
     out_dir = Path(out_dir)
-    scene = build_scene(config, scene_index, _rng(config, scene_index, 0))
+    scene = build_scene(config, scene_index, _rng(config, scene_index, 0), _rng(config, scene_index, 3))
     prng = _rng(config, scene_index, 1)
     models = {o.model_name: o.model.sample_points(config.model_points, prng) for o in scene.objects}
     sdir = scene_dir(out_dir, config, scene_index)
@@ -213,11 +241,14 @@ def generate_scene(out_dir: str | Path, config: SynthConfig, scene_index: int) -
                 records.append(FrameRecord(name, check.class_ids, False))
                 continue
             if renderer is None:
-                renderer = Renderer(config.intrinsics)
-            view = sample_view(config, scene, _rng(config, scene_index, 2, f))
-            files, label = render_frame_files(config, scene, view, renderer)
+                renderer = Renderer(config.intrinsics, shadow_map_px=config.shadow_map_px)
+            intr = frame_intrinsics(config, _rng(config, scene_index, 4, f))
+            view = sample_view(config, scene, _rng(config, scene_index, 2, f), intr)
+            files, label = render_frame_files(
+                config, scene, view, renderer, _rng(config, scene_index, 5, f), _rng(config, scene_index, 6, f)
+            )
             class_ids = tuple(int(c) for c in label["class_ids"])
-            write_frame(sdir, f, files, class_ids)
+            write_frame(sdir, f, files, class_ids, intrinsics=intr)
             records.append(FrameRecord(name, class_ids, True, check.state is FrameState.DAMAGED))
     finally:
         if renderer is not None:
@@ -369,7 +400,7 @@ def generate(
     """Generate (or complete) the ``config.split`` split of a synthetic NOCS dataset in ``out_dir``.
 
     A rerun with the same parameters verifies every frame against its record (sizes and sha256 of
-    its six files, ``<frame>_files.json``, written last when the frame is made) and re-renders the
+    its files, ``<frame>_files.json``, written last when the frame is made) and re-renders the
     frames that fail (:attr:`Summary.frames_repaired`) or have no record (a frame cut short, or one
     written before frames had records); the random streams are fixed, so the bytes are the same.
 

@@ -1,10 +1,19 @@
 """Headless OpenGL rendering (moderngl on EGL, e.g. Mesa llvmpipe on the CPU) of synthetic scenes.
 
 One draw pass writes four pixel-aligned targets from the same rasterised fragments: RGB
-(Blinn-Phong with textures), metric depth (camera-frame z, metres), NOCS coordinates (the model
-vertex interpolated, NOCS units) and an instance/part code. Because depth and NOCS come from the
-same fragment, ``backproject(depth)`` mapped through the inverse pose equals the NOCS value up to
-float round-off. There is no anti-aliasing: a blended edge pixel would carry no valid NOCS value.
+(Blinn-Phong with textures, up to :data:`MAX_LIGHTS` point lights, the key light's shadows),
+metric depth (camera-frame z, metres), NOCS coordinates (the model vertex interpolated, NOCS
+units) and an instance/part code. Because depth and NOCS come from the same fragment,
+``backproject(depth)`` mapped through the inverse pose equals the NOCS value up to float
+round-off. There is no anti-aliasing: a blended edge pixel would carry no valid NOCS value.
+
+Shadows: before the main pass, the items that cast shadows (objects, distractors) are drawn from
+the key light (light 0) into a shadow map holding, per texel, the light-frame depth (metres) of
+the nearest caster; its perspective frustum just covers the casters' bounding sphere, so every
+shadowed point (on the table, the floor, another object) looks up a texel inside it. The main
+pass darkens only light 0's diffuse and specular terms by the fraction of 12 filter taps (a
+Poisson disc of the softness radius) that see a caster in front, so shadows change the colour
+image only: depth, NOCS and codes come from the same geometry as without them.
 
 Camera convention (OpenCV/NOCS): x right, y down, z forward, pixel centres at integer (u, v).
 """
@@ -12,6 +21,7 @@ Camera convention (OpenCV/NOCS): x right, y down, z forward, pixel centres at in
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -47,8 +57,14 @@ uniform float code;         // instance code written to the id target (0 = not a
 uniform int is_object;      // 1: write NOCS; 0: the table
 uniform vec3 ambient;
 uniform int n_lights;
-uniform vec3 light_pos[2];  // camera frame, metres
-uniform vec3 light_col[2];
+uniform vec3 light_pos[4];  // camera frame, metres; light 0 is the key light
+uniform vec3 light_col[4];
+uniform int use_shadow;         // 1: light 0 is shadowed by the shadow map
+uniform sampler2D shadow_map;   // light-frame z (metres) of the nearest caster, 1e9 where none
+uniform mat4 light_view;        // camera frame -> key light frame (z towards the casters), metres
+uniform float light_focal;      // the shadow map's projection: uv = 0.5 + 0.5 * light_focal * xy / z
+uniform float shadow_radius;    // filter radius, texels
+uniform float shadow_texel;     // 1 / shadow map side
 in vec3 v_cam;
 in vec3 v_normal;
 in vec3 v_local;
@@ -56,6 +72,28 @@ layout(location = 0) out vec4 out_color;
 layout(location = 1) out vec4 out_nocs;   // xyz = NOCS coordinate, w = code
 layout(location = 2) out float out_depth; // metres along the optical axis
 const float PI = 3.14159265358979;
+const vec2 DISC[12] = vec2[](
+    vec2(-0.326, -0.406), vec2(-0.840, -0.074), vec2(-0.696, 0.457), vec2(-0.203, 0.621),
+    vec2(0.962, -0.195), vec2(0.473, -0.480), vec2(0.519, 0.767), vec2(0.185, -0.893),
+    vec2(0.507, 0.064), vec2(0.896, 0.412), vec2(-0.322, -0.933), vec2(-0.792, -0.598));
+// The fraction of the key light that reaches camera-frame point p (normal N, direction to the light L).
+float key_light_visibility(vec3 p, vec3 N, vec3 L) {
+    float ndl = max(dot(N, L), 0.0);
+    float z0 = (light_view * vec4(p, 1.0)).z;
+    float texel_m = 2.0 * z0 * shadow_texel / light_focal;  // a texel's footprint at p, metres
+    vec4 pl = light_view * vec4(p + N * 1.5 * texel_m, 1.0);  // normal offset against self-shadowing
+    if (pl.z <= 0.0) return 1.0;
+    vec2 uv = 0.5 + 0.5 * light_focal * pl.xy / pl.z;
+    if (any(lessThan(uv, vec2(0.0))) || any(greaterThan(uv, vec2(1.0)))) return 1.0;
+    float slope = sqrt(max(1.0 - ndl * ndl, 0.0)) / max(ndl, 0.2);
+    float bias = 0.002 + texel_m * (1.0 + 2.0 * slope + shadow_radius);
+    float lit = 0.0;
+    for (int k = 0; k < 12; ++k) {
+        float z = texture(shadow_map, uv + DISC[k] * shadow_radius * shadow_texel).r;
+        lit += (pl.z - bias > z) ? 0.0 : 1.0;
+    }
+    return lit / 12.0;
+}
 vec3 albedo() {
     if (mapping == 1) {
         float u = atan(v_local.z, v_local.x) / (2.0 * PI) + 0.5;
@@ -80,12 +118,34 @@ void main() {
         vec3 H = normalize(L + V);
         float d = max(dot(N, L), 0.0);
         float s = d > 0.0 ? pow(max(dot(N, H), 0.0), shininess) : 0.0;
-        c += light_col[i] * (a * d + specular * s);
+        float vis = (i == 0 && use_shadow == 1 && d > 0.0) ? key_light_visibility(v_cam, N, L) : 1.0;
+        c += vis * light_col[i] * (a * d + specular * s);
     }
     out_color = vec4(clamp(c, 0.0, 1.0), 1.0);
     out_nocs = is_object == 1 ? vec4(v_local, code) : vec4(0.0);
     out_depth = v_cam.z;
 }
+"""
+
+_SHADOW_VERT = """
+#version 330
+uniform mat4 obj2cam;
+uniform mat4 light_view;
+uniform mat4 light_proj;
+in vec3 in_pos;
+out float v_lz;
+void main() {
+    vec4 pl = light_view * (obj2cam * vec4(in_pos, 1.0));
+    v_lz = pl.z;
+    gl_Position = light_proj * pl;
+}
+"""
+
+_SHADOW_FRAG = """
+#version 330
+in float v_lz;
+layout(location = 0) out float out_z;
+void main() { out_z = v_lz; }
 """
 
 _BG_VERT = """
@@ -117,8 +177,10 @@ class DrawItem:
         texture: (H, W, 3) uint8.
         mapping: 0 triplanar, 1 cylindrical, 2 planar table.
         tex_scale, specular, shininess: material parameters.
-        code: id written to the code target (instance id, +0.5 for a mug handle); 0 for the table.
+        code: id written to the code target (instance id, +0.5 for a mug handle); 0 for the table, the
+            room and distractors (the background of the mask).
         is_object: whether the NOCS target is written.
+        casts_shadow: whether it is drawn into the key light's shadow map (objects and distractors).
     """
 
     triangles: np.ndarray
@@ -131,15 +193,30 @@ class DrawItem:
     shininess: float
     code: float
     is_object: bool
+    casts_shadow: bool = False
+
+
+#: The most point lights of a frame.
+MAX_LIGHTS = 4
+_NO_CASTER = 1.0e9  # the shadow map's clear value: no caster along that ray
 
 
 @dataclass(frozen=True)
 class Lighting:
-    """Ambient RGB and one or two point lights (camera frame, metres)."""
+    """Ambient RGB and 1 to :data:`MAX_LIGHTS` point lights (camera frame, metres; RGB intensities).
+
+    Attributes:
+        ambient: RGB ambient intensity.
+        positions, colours: per light, camera-frame position (metres) and RGB intensity; light 0 is the key light.
+        shadows: whether light 0 casts shadows.
+        shadow_softness: the shadow filter's radius, shadow-map texels (0 = hard edges).
+    """
 
     ambient: tuple[float, float, float]
     positions: tuple[tuple[float, float, float], ...]
     colours: tuple[tuple[float, float, float], ...]
+    shadows: bool = False
+    shadow_softness: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -177,6 +254,54 @@ def projection_matrix(intr: Intrinsics, near: float, far: float) -> np.ndarray:
     return P
 
 
+def _look_from(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """(4, 4) camera frame -> a frame at ``eye`` whose z points at ``target`` (metres)."""
+    z = target - eye
+    z = z / np.linalg.norm(z)
+    helper = np.array([0.0, 1.0, 0.0]) if abs(z[1]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    x = np.cross(helper, z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    M = np.eye(4)
+    M[:3, :3] = np.stack([x, y, z])
+    M[:3, 3] = -M[:3, :3] @ eye
+    return M
+
+
+def shadow_frustum(eye: np.ndarray, centre: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """The key light's view (4, 4), projection (4, 4) and focal factor for casters within the sphere
+    (``centre``, ``radius``; camera frame, metres): the narrowest perspective frustum from ``eye`` that holds it."""
+    view = _look_from(eye, centre)
+    d = float(np.linalg.norm(centre - eye))
+    half = min(np.arcsin(min(radius / max(d, 1e-6), 0.95)) * 1.05 + 0.01, np.deg2rad(80.0))
+    f = 1.0 / np.tan(half)
+    near, far = max(0.02, d - radius - 0.05), d + radius + 0.1
+    P = np.zeros((4, 4))
+    P[0, 0] = P[1, 1] = f
+    P[2, 2] = (far + near) / (far - near)
+    P[2, 3] = -2.0 * far * near / (far - near)
+    P[3, 2] = 1.0
+    return view, P, f
+
+
+def _caster_sphere(items: list[DrawItem]) -> tuple[np.ndarray, float] | None:
+    """Bounding sphere (camera frame, metres) of the casters' local bounding boxes, or None without casters."""
+    corners = []
+    for it in items:
+        if not it.casts_shadow:
+            continue
+        v = it.triangles.reshape(-1, 3)
+        lo, hi = v.min(0).astype(np.float64), v.max(0).astype(np.float64)
+        box = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        M = np.asarray(it.obj2cam, dtype=np.float64)
+        corners.append(box @ M[:3, :3].T + M[:3, 3])
+    if not corners:
+        return None
+    c = np.concatenate(corners)
+    centre = 0.5 * (c.min(0) + c.max(0))
+    return centre, float(np.linalg.norm(c - centre, axis=1).max())
+
+
 class Renderer:
     """An offscreen moderngl context with framebuffers for one image size.
 
@@ -185,7 +310,14 @@ class Renderer:
     can be created (e.g. missing EGL/Mesa libraries).
     """
 
-    def __init__(self, intrinsics: Intrinsics, near: float = 0.05, far: float = 20.0, backend: str = "egl") -> None:
+    def __init__(
+        self,
+        intrinsics: Intrinsics,
+        near: float = 0.05,
+        far: float = 20.0,
+        backend: str = "egl",
+        shadow_map_px: int = 1024,
+    ) -> None:
         import moderngl  # imported here so the rest of the package does not need a GL stack
 
         try:
@@ -196,6 +328,7 @@ class Renderer:
                 "install the EGL/Mesa libraries: apt-get install -y libegl1 libgl1-mesa-dri libegl-mesa0"
             ) from e
         self.intrinsics = intrinsics
+        self._near, self._far = near, far
         ctx = self._ctx
         W, H = intrinsics.width, intrinsics.height
         self._prog = ctx.program(vertex_shader=_VERT, fragment_shader=_FRAG)
@@ -210,9 +343,21 @@ class Renderer:
         ]
         self._depth_rb = ctx.depth_renderbuffer((W, H))
         self._fbo = ctx.framebuffer(color_attachments=self._targets, depth_attachment=self._depth_rb)
+        S = int(shadow_map_px)
+        self._shadow_size = S
+        self._shadow_prog = ctx.program(vertex_shader=_SHADOW_VERT, fragment_shader=_SHADOW_FRAG)
+        self._shadow_tex = ctx.texture((S, S), 1, dtype="f4")
+        self._shadow_tex.filter = (moderngl.NEAREST, moderngl.NEAREST)  # depths must not be blended
+        self._shadow_tex.repeat_x = self._shadow_tex.repeat_y = False
+        self._shadow_fbo = ctx.framebuffer(
+            color_attachments=[self._shadow_tex], depth_attachment=ctx.depth_renderbuffer((S, S))
+        )
         # Constant uniforms, set once (a program keeps its uniforms between draws).
-        self._prog["proj"].write(projection_matrix(intrinsics, near, far).T.astype("f4").tobytes())
+        self._proj_for: Intrinsics | None = None
+        self._set_camera(intrinsics)
         self._prog["tex"].value = 0
+        self._prog["shadow_map"].value = 1
+        self._prog["shadow_texel"].value = 1.0 / S
         self._bg_prog["tex"].value = 0
 
     def __enter__(self) -> Renderer:
@@ -231,16 +376,73 @@ class Renderer:
         t.repeat_x = t.repeat_y = repeat
         return t
 
-    def render(self, items: list[DrawItem], lighting: Lighting, background: np.ndarray) -> RenderOutput:
-        """Draw ``background`` (an (h, w, 3) uint8 image stretched over the frame), then ``items``."""
+    def _set_camera(self, intr: Intrinsics) -> None:
+        if intr != self._proj_for:
+            self._prog["proj"].write(projection_matrix(intr, self._near, self._far).T.astype("f4").tobytes())
+            self._proj_for = intr
+
+    def _shadow_pass(self, items: list[DrawItem], eye: np.ndarray, vaos: dict[int, Any]) -> bool:
+        """Draw the casters' light-frame depth into the shadow map; False when there is none to draw."""
+        import moderngl
+
+        sphere = _caster_sphere(items)
+        if sphere is None:
+            return False
+        view, P, f = shadow_frustum(eye, *sphere)
+        ctx, prog = self._ctx, self._shadow_prog
+        self._shadow_fbo.use()
+        ctx.viewport = (0, 0, self._shadow_size, self._shadow_size)
+        self._shadow_fbo.clear(_NO_CASTER, 0.0, 0.0, 0.0, depth=1.0)
+        ctx.enable(moderngl.DEPTH_TEST)
+        prog["light_view"].write(view.T.astype("f4").tobytes())
+        prog["light_proj"].write(P.T.astype("f4").tobytes())
+        for k, it in enumerate(items):
+            if it.casts_shadow:
+                prog["obj2cam"].write(np.asarray(it.obj2cam, dtype=np.float64).T.astype("f4").tobytes())
+                vaos[k].render(moderngl.TRIANGLES)
+        self._prog["light_view"].write(view.T.astype("f4").tobytes())
+        self._prog["light_focal"].value = float(f)
+        return True
+
+    def render(
+        self,
+        items: list[DrawItem],
+        lighting: Lighting,
+        background: np.ndarray,
+        intrinsics: Intrinsics | None = None,
+    ) -> RenderOutput:
+        """Draw ``background`` (an (h, w, 3) uint8 image stretched over the frame), then ``items``.
+
+        ``intrinsics``: this frame's camera (None: the renderer's); its image size must be the renderer's.
+        """
         import moderngl
 
         ctx = self._ctx
         W, H = self.intrinsics.width, self.intrinsics.height
+        intr = intrinsics or self.intrinsics
+        if (intr.width, intr.height) != (W, H):
+            raise ValueError(
+                f"Renderer.render: intrinsics for {intr.width}x{intr.height}, but the renderer draws {W}x{H}"
+            )
+        if not 1 <= len(lighting.positions) <= MAX_LIGHTS or len(lighting.colours) != len(lighting.positions):
+            raise ValueError(f"Renderer.render: expected 1 to {MAX_LIGHTS} lights with one colour each")
+        self._set_camera(intr)
+        released: list[Any] = []
+        vbos, vaos, shadow_vaos = [], [], {}
+        prog = self._prog
+        for k, it in enumerate(items):
+            data = np.concatenate([it.triangles.reshape(-1, 3), it.normals.reshape(-1, 3)], axis=1).astype("f4")
+            vbo = ctx.buffer(data.tobytes())
+            vbos.append(vbo)
+            vaos.append(ctx.vertex_array(prog, [(vbo, "3f 3f", "in_pos", "in_normal")]))
+            if it.casts_shadow and lighting.shadows:
+                shadow_vaos[k] = ctx.vertex_array(self._shadow_prog, [(vbo, "3f 12x", "in_pos")])
+        released += vbos + vaos + list(shadow_vaos.values())
+        shadowed = lighting.shadows and self._shadow_pass(items, np.asarray(lighting.positions[0], float), shadow_vaos)
+
         self._fbo.use()
         ctx.viewport = (0, 0, W, H)
         self._fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
-        released = []
         ctx.disable(moderngl.DEPTH_TEST | moderngl.CULL_FACE | moderngl.BLEND)
         bg = self._texture(background, repeat=False)
         released.append(bg)
@@ -248,20 +450,19 @@ class Renderer:
         self._bg_vao.render(moderngl.TRIANGLE_STRIP)
 
         ctx.enable(moderngl.DEPTH_TEST)
-        prog = self._prog
         prog["ambient"].value = tuple(lighting.ambient)
         n = len(lighting.positions)
         prog["n_lights"].value = n
-        pos = list(lighting.positions) + [(0.0, 0.0, 0.0)] * (2 - n)
-        col = list(lighting.colours) + [(0.0, 0.0, 0.0)] * (2 - n)
+        pos = list(lighting.positions) + [(0.0, 0.0, 0.0)] * (MAX_LIGHTS - n)
+        col = list(lighting.colours) + [(0.0, 0.0, 0.0)] * (MAX_LIGHTS - n)
         prog["light_pos"].write(np.asarray(pos, dtype="f4").tobytes())
         prog["light_col"].write(np.asarray(col, dtype="f4").tobytes())
-        for it in items:
-            data = np.concatenate([it.triangles.reshape(-1, 3), it.normals.reshape(-1, 3)], axis=1).astype("f4")
-            vbo = ctx.buffer(data.tobytes())
-            vao = ctx.vertex_array(prog, [(vbo, "3f 3f", "in_pos", "in_normal")])
+        prog["use_shadow"].value = int(shadowed)
+        prog["shadow_radius"].value = float(lighting.shadow_softness)
+        self._shadow_tex.use(1)
+        for it, vao in zip(items, vaos, strict=True):
             tex = self._texture(it.texture)
-            released += [vbo, vao, tex]
+            released.append(tex)
             tex.use(0)
             M = np.asarray(it.obj2cam, dtype=np.float64)
             prog["obj2cam"].write(M.T.astype("f4").tobytes())

@@ -3,7 +3,9 @@
 Per frame ``<scene>/<frame>_``:
 
 ``color.png``  8-bit RGB (a plain RGB PNG: OpenCV's ``imread`` gives BGR, as for the real data).
-``depth.png``  16-bit grey, millimetres along the optical axis, 0 = no depth (the background).
+``depth.png``  16-bit grey, millimetres along the optical axis, 0 = no depth (the background, a sensor hole):
+               the depth a sensor would give (noise, holes) when the config asks for sensor effects.
+``depth_clean.png``  only then: the exact rendered depth, same encoding (the depth network's target).
 ``mask.png``   8-bit grey, instance ids 1..254, 255 = background.
 ``coord.png``  8-bit RGB NOCS map: file channels (R, G, B) = (x + 0.5, y + 0.5, 0.5 - z) * 255,
                so the NOCS readers' ``cv2.imread(...)[:, :, (2, 1, 0)] / 255``, ``z = 1 - z``,
@@ -15,12 +17,14 @@ All PNGs are written by Pillow with a fixed compression level and no metadata, s
 give byte-identical files.
 
 ``files.json`` is the frame's record, the generator's own file (no NOCS reader lists ``*_files.json``):
-the six files' sizes and sha256 digests and the labelled class ids. It is written last, so a frame
-is complete exactly when its record exists and every file matches it (:func:`verify_frame`).
+the files' sizes and sha256 digests, the labelled class ids and the frame's camera (``"intrinsics"``:
+fx, fy, cx, cy in pixels, width, height; frames can have different cameras). It is written last, so a
+frame is complete exactly when its record exists and every file it names matches it (:func:`verify_frame`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import enum
 import hashlib
 import json
@@ -31,12 +35,17 @@ from pathlib import Path
 
 import numpy as np
 
+from monodiff9d.geometry.camera import Intrinsics
 from monodiff9d.io import atomic_write_bytes
 
+#: The files every frame has.
 FRAME_SUFFIXES: tuple[str, ...] = ("color.png", "depth.png", "mask.png", "coord.png", "meta.txt", "label.pkl")
-#: The record of a frame, ``<frame>_files.json``: written after the six files, the frame's commit point.
+#: Files a frame may have as well (the record says which it has).
+OPTIONAL_SUFFIXES: tuple[str, ...] = ("depth_clean.png",)
+#: The record of a frame, ``<frame>_files.json``: written after the frame's files, the frame's commit point.
 RECORD_SUFFIX = "files.json"
-_RECORD_FORMAT = "monodiff9d synth frame record 1"
+_RECORD_FORMAT = "monodiff9d synth frame record 2"  # 2: optional files and the camera
+_READ_FORMATS = ("monodiff9d synth frame record 1", _RECORD_FORMAT)
 
 
 def depth_to_png_array(depth_m: np.ndarray) -> np.ndarray:
@@ -60,9 +69,19 @@ def coord_png_to_nocs(coord_rgb: np.ndarray) -> np.ndarray:
     return np.stack([c[..., 0], c[..., 1], 1.0 - c[..., 2]], axis=-1) - 0.5
 
 
-def frame_paths(scene_dir: Path, frame: int) -> dict[str, Path]:
-    """Suffix -> final path of each of the six files of a frame (not the record)."""
-    return {s: scene_dir / f"{frame:04d}_{s}" for s in FRAME_SUFFIXES}
+def frame_paths(scene_dir: Path, frame: int, suffixes: Sequence[str] = FRAME_SUFFIXES) -> dict[str, Path]:
+    """Suffix -> final path of each file of a frame (not the record): the six every frame has, or ``suffixes``."""
+    return {s: scene_dir / f"{frame:04d}_{s}" for s in suffixes}
+
+
+def _suffixes(files: Sequence[str]) -> tuple[str, ...]:
+    """The frame's suffixes in file order: the six, then the optional ones it has; refuses any other set."""
+    extra = set(files) - set(FRAME_SUFFIXES)
+    if not set(FRAME_SUFFIXES) <= set(files) or not extra <= set(OPTIONAL_SUFFIXES):
+        raise ValueError(
+            f"expected the files {list(FRAME_SUFFIXES)} and optionally {list(OPTIONAL_SUFFIXES)}, got {sorted(files)}"
+        )
+    return FRAME_SUFFIXES + tuple(s for s in OPTIONAL_SUFFIXES if s in extra)
 
 
 def record_path(scene_dir: Path, frame: int) -> Path:
@@ -70,16 +89,21 @@ def record_path(scene_dir: Path, frame: int) -> Path:
     return scene_dir / f"{frame:04d}_{RECORD_SUFFIX}"
 
 
-def encode_record(frame: int, files: dict[str, bytes], class_ids: Sequence[int]) -> bytes:
-    """The record's bytes (deterministic JSON): per file name its size and sha256, and the class ids."""
-    d = {
+def encode_record(
+    frame: int, files: dict[str, bytes], class_ids: Sequence[int], intrinsics: Intrinsics | None = None
+) -> bytes:
+    """The record's bytes (deterministic JSON): per file name its size and sha256, the class ids and, when given,
+    the frame's camera (``"intrinsics"``: fx, fy, cx, cy, width, height)."""
+    d: dict[str, object] = {
         "format": _RECORD_FORMAT,
         "class_ids": [int(c) for c in class_ids],
         "files": {
             f"{frame:04d}_{s}": {"bytes": len(files[s]), "sha256": hashlib.sha256(files[s]).hexdigest()}
-            for s in FRAME_SUFFIXES
+            for s in _suffixes(list(files))
         },
     }
+    if intrinsics is not None:
+        d["intrinsics"] = dataclasses.asdict(intrinsics)
     return (json.dumps(d, indent=1, sort_keys=True) + "\n").encode("utf-8")
 
 
@@ -121,15 +145,17 @@ def verify_frame(scene_dir: Path, frame: int) -> FrameCheck:
     except (OSError, ValueError) as e:
         return FrameCheck(FrameState.DAMAGED, reason=f"{rec.name}: unreadable ({e})")
     try:
-        if d["format"] != _RECORD_FORMAT:
+        if d["format"] not in _READ_FORMATS:
             raise ValueError(f"format {d['format']!r}")
         class_ids = tuple(int(c) for c in d["class_ids"])
         want = {name: (int(v["bytes"]), str(v["sha256"])) for name, v in d["files"].items()}
-        if sorted(want) != sorted(p.name for p in frame_paths(scene_dir, frame).values()):
+        prefix = f"{frame:04d}_"
+        if not all(name.startswith(prefix) for name in want):
             raise ValueError("other file names")
+        suffixes = _suffixes([name[len(prefix) :] for name in want])
     except (KeyError, TypeError, ValueError, AttributeError) as e:
         return FrameCheck(FrameState.DAMAGED, reason=f"{rec.name}: not a frame record ({e})")
-    paths = frame_paths(scene_dir, frame).values()
+    paths = frame_paths(scene_dir, frame, suffixes).values()
     for p in paths:  # sizes first: a truncated or missing file costs no reading
         try:
             size = p.stat().st_size
@@ -152,20 +178,32 @@ def frame_complete(scene_dir: Path, frame: int) -> bool:
     return verify_frame(scene_dir, frame).state is FrameState.COMPLETE
 
 
-def write_frame(scene_dir: Path, frame: int, files: dict[str, bytes], class_ids: Sequence[int]) -> None:
-    """Write a frame: drop its old record, write the six files, then its record, each atomically.
+def write_frame(
+    scene_dir: Path,
+    frame: int,
+    files: dict[str, bytes],
+    class_ids: Sequence[int],
+    intrinsics: Intrinsics | None = None,
+) -> None:
+    """Write a frame: drop its old record, write its files (the six, and any of :data:`OPTIONAL_SUFFIXES`), then
+    its record (with the frame's camera ``intrinsics`` when given), each atomically.
 
     Each file goes through :func:`monodiff9d.io.atomic_write_bytes` (a temporary name and a
     rename), so no file is ever half-written; the record, written last, commits the frame. A crash
-    or kill in between leaves a frame without a record, which the next run rewrites.
+    or kill in between leaves a frame without a record, which the next run rewrites. An optional
+    file the frame does not have this time is removed (it would belong to no record).
     """
-    paths = frame_paths(scene_dir, frame)
-    if set(files) != set(paths):
-        raise ValueError(f"write_frame: expected files {sorted(paths)}, got {sorted(files)}")
+    try:
+        suffixes = _suffixes(list(files))
+    except ValueError as e:
+        raise ValueError(f"write_frame: {e}") from None
+    paths = frame_paths(scene_dir, frame, suffixes)
     record_path(scene_dir, frame).unlink(missing_ok=True)
-    for suffix in FRAME_SUFFIXES:
+    for suffix in suffixes:
         atomic_write_bytes(paths[suffix], files[suffix])
-    atomic_write_bytes(record_path(scene_dir, frame), encode_record(frame, files, class_ids))
+    for p in frame_paths(scene_dir, frame, tuple(s for s in OPTIONAL_SUFFIXES if s not in suffixes)).values():
+        p.unlink(missing_ok=True)
+    atomic_write_bytes(record_path(scene_dir, frame), encode_record(frame, files, class_ids, intrinsics))
 
 
 def remove_partial_frames(scene_dir: Path, frames: int) -> int:
@@ -176,7 +214,10 @@ def remove_partial_frames(scene_dir: Path, frames: int) -> int:
     """
     if not scene_dir.is_dir():
         return 0
-    names = {p.name for f in range(frames) for p in (*frame_paths(scene_dir, f).values(), record_path(scene_dir, f))}
+    every = FRAME_SUFFIXES + OPTIONAL_SUFFIXES
+    names = {
+        p.name for f in range(frames) for p in (*frame_paths(scene_dir, f, every).values(), record_path(scene_dir, f))
+    }
     for p in scene_dir.iterdir():  # atomic_open's temporaries: .<name>.<random>.tmp
         if p.name.startswith(".") and p.name.endswith(".tmp") and p.name[1:].rsplit(".", 2)[0] in names:
             p.unlink(missing_ok=True)
@@ -184,7 +225,7 @@ def remove_partial_frames(scene_dir: Path, frames: int) -> int:
     for f in range(frames):
         if record_path(scene_dir, f).is_file():
             continue
-        present = [p for p in frame_paths(scene_dir, f).values() if p.is_file()]
+        present = [p for p in frame_paths(scene_dir, f, every).values() if p.is_file()]
         for p in present:
             p.unlink(missing_ok=True)
         cleared += bool(present)
