@@ -15,7 +15,7 @@ from monodiff9d.cli.main import main as cli_main
 from monodiff9d.data.nocs import nocs_frames
 from monodiff9d.geometry.camera import Intrinsics
 from monodiff9d.perception.depth.evaluate import evaluate_depth
-from monodiff9d.perception.depth.trained import DepthNetConfig
+from monodiff9d.perception.depth.trained import DepthNetConfig, focal_in_net_pixels
 from monodiff9d.training.depth import (
     DepthFrameSet,
     DepthTrainConfig,
@@ -169,7 +169,11 @@ def test_frame_set_targets_follow_the_focal_length(synth):
     ok = (a.depth > 0) & (b.depth > 0)
     assert ok.mean() > 0.5
     np.testing.assert_allclose(b.depth[ok], a.depth[ok] / 2, rtol=1e-6)
-    np.testing.assert_allclose(a.depth[0], nearest_resize_depth(frames[0].read_sensor_depth(), (48, 64)))
+    # The target is the exact depth (_depth_clean.png beside the sensor-like _depth.png) at the canonical focal length
+    # (the frame has its own camera: the generator jitters the focal length).
+    scale = np.float32(net.focal_px / focal_in_net_pixels(cam, (480, 640), (48, 64)))
+    np.testing.assert_allclose(a.depth[0], nearest_resize_depth(frames[0].read_clean_depth(), (48, 64)) * scale)
+    assert not np.array_equal(frames[0].read_clean_depth(), frames[0].read_sensor_depth())
     # augmentation: seeded, flips the image and its depth together
     aug = DepthFrameSet(frames, net, augment=DepthTrainConfig(net=net, color_jitter=False))
     x1, d1 = stack_pairs([aug[(0, s)] for s in range(8)])  # as the run's loader collates a step's items

@@ -179,6 +179,12 @@ class FrameRef(ABC):
     def read_sensor_depth(self) -> np.ndarray:
         """(H, W) float32 metres, 0 = missing."""
 
+    def read_clean_depth(self) -> np.ndarray:
+        """(H, W) float32 metres, 0 = missing: the exact depth where the dataset has one apart from the sensor's
+        (the synthetic generator's ``_depth_clean.png``), else :meth:`read_sensor_depth`. Depth targets (the depth
+        network's training and scoring) read this; anything that stands in for a sensor reads the sensor depth."""
+        return self.read_sensor_depth()
+
     @abstractmethod
     def read_intrinsics(self) -> Intrinsics:
         """The camera of this image."""

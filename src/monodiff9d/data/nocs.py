@@ -15,7 +15,10 @@ Layout under a dataset root (as the SPD / DPDN / IST-Net / MonoDiff9D READMEs se
     <image stem>_dinov2_depth.npy, _dinov2_large_depth.npy               monocular depth (metres)
 
 The synthetic generator (:mod:`monodiff9d.data.synthetic`) writes the CAMERA part of this layout
-plus ``dataset.json`` (which records its camera) at the root.
+plus ``dataset.json`` (which records its base camera) at the root, and per frame ``<frame>_files.json``
+(its record: the frame's own camera under ``"intrinsics"``, which :meth:`NocsFrameRef.read_intrinsics`
+uses) and, when its depth has sensor effects, ``<frame>_depth_clean.png`` (the exact depth, which
+:meth:`NocsFrameRef.read_clean_depth` reads; ``_depth.png`` is then the sensor-like depth).
 
 Processed labels (``_label.pkl``) come in two flavours: the SPD test labels carry ``size``
 (normalised extents), ``poses`` and ``handle_visibility``; the DPDN train labels carry ``sizes``;
@@ -57,6 +60,33 @@ RESULTS_SUBDIRS: Mapping[tuple[str, str], str] = {
 }
 
 
+#: The synthetic generator's per-frame record, ``<frame>_files.json`` (:mod:`monodiff9d.data.synthetic.writer`).
+FRAME_RECORD_SUFFIX = "files.json"
+#: The synthetic generator's exact depth beside a sensor-like ``_depth.png``.
+CLEAN_DEPTH_SUFFIX = "depth_clean.png"
+
+
+def read_frame_camera(path: str | os.PathLike[str]) -> Intrinsics | None:
+    """The camera a synthetic frame's record (``<frame>_files.json``) holds, or None for a record without one
+    (generator 1.x wrote none: its frames all have the split's camera).
+
+    Raises:
+        FileNotFoundError: no such file.
+        ValueError: not a frame record, or an invalid camera; naming the file.
+    """
+    d = read_json(path, "a synthetic frame record (<frame>_files.json)")
+    if not isinstance(d, dict):
+        raise ValueError(f"{path}: expected a synthetic frame record (a JSON object), got {type(d).__name__}")
+    intr = d.get("intrinsics")
+    if intr is None:
+        return None
+    try:
+        values = {k: intr[k] for k in ("fx", "fy", "cx", "cy", "width", "height")}
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"{path}: 'intrinsics' is not a camera ({type(e).__name__}: {e})") from None
+    return Intrinsics.checked(**values, what=f"{path}: intrinsics")
+
+
 def _canonical_folder(dataset: str) -> str:
     if dataset in ("CAMERA", "synthetic"):
         return "CAMERA"
@@ -76,13 +106,25 @@ def dataset_folder(root: str | os.PathLike[str], dataset: str) -> str:
 
 @dataclass(frozen=True)
 class NocsFrameRef(FrameRef):
-    """One NOCS-layout image: ``<root>/<key>_color.png`` etc., ``key = '<folder>/<split>/<scene>/<frame>'``."""
+    """One NOCS-layout image: ``<root>/<key>_color.png`` etc., ``key = '<folder>/<split>/<scene>/<frame>'``.
+
+    Attributes:
+        intrinsics: the split's camera; with ``record_camera``, a frame whose generator record names its own
+            camera has that one (:meth:`read_intrinsics`).
+        record_camera: read the frame's camera from its record where it has one (off when the caller gave the
+            camera: :func:`nocs_frames`' ``intrinsics``).
+        camera_per_frame: the split's frames have cameras of their own (a synthetic split made with focal-length or
+            principal-point jitter, per its ``dataset.json``), so a frame without one in its record is an error,
+            not the split's camera.
+    """
 
     root: Path
     key: str
     dataset: str
     split: str
     intrinsics: Intrinsics
+    camera_per_frame: bool = False
+    record_camera: bool = True
 
     @property
     def scene(self) -> str:
@@ -121,10 +163,49 @@ class NocsFrameRef(FrameRef):
     def read_color(self) -> np.ndarray:
         return read_color(self.color_path)
 
+    @property
+    def clean_depth_path(self) -> Path:
+        """The synthetic generator's exact depth, present when ``_depth.png`` has sensor effects."""
+        return self.side_file(CLEAN_DEPTH_SUFFIX)
+
+    @property
+    def record_path(self) -> Path:
+        """The synthetic generator's frame record (``<frame>_files.json``); absent for other data."""
+        return self.side_file(FRAME_RECORD_SUFFIX)
+
     def read_sensor_depth(self) -> np.ndarray:
+        """The depth a sensor gave (:attr:`depth_path`): for generated frames with sensor effects, the noisy one."""
         return read_depth(self.depth_path)
 
+    def read_clean_depth(self) -> np.ndarray:
+        """The exact depth: ``_depth_clean.png`` where the generator wrote one, else the sensor depth."""
+        clean = self.clean_depth_path
+        return read_depth(clean) if clean.is_file() else self.read_sensor_depth()
+
     def read_intrinsics(self) -> Intrinsics:
+        """The frame's camera: the one its generator record holds (frames of a synthetic split may each have their
+        own), else the split's :attr:`intrinsics` (always that one without :attr:`record_camera`).
+
+        Raises:
+            FileNotFoundError: ``camera_per_frame`` and the frame has no record.
+            ValueError: the record is not readable, or ``camera_per_frame`` and it holds no camera.
+        """
+        if not self.record_camera:
+            return self.intrinsics
+        rec = self.record_path
+        if rec.is_file():
+            cam = read_frame_camera(rec)
+            if cam is not None:
+                return cam
+            if self.camera_per_frame:
+                raise ValueError(
+                    f"{rec}: no 'intrinsics' recorded, but the frames of this split have their own cameras"
+                )
+        elif self.camera_per_frame:
+            raise FileNotFoundError(
+                f"{rec}: no such file; the frames of this split have their own cameras, recorded there "
+                "(rerun monodiff9d synth on the folder to rewrite it)"
+            )
         return self.intrinsics
 
     def read_instance_map(self) -> np.ndarray:
@@ -286,6 +367,27 @@ def synthetic_intrinsics(root: Path, split: str) -> Intrinsics:
         raise ValueError(f"{path}: no intrinsics recorded for split {split!r} ({type(e).__name__}: {e})") from None
 
 
+def synthetic_cameras_vary(root: Path, split: str) -> bool:
+    """Whether the frames of the synthetic ``split`` have cameras of their own (``dataset.json`` records focal-length
+    or principal-point jitter); False without a ``dataset.json`` or such parameters (generator 1.x)."""
+    path = Path(root) / "dataset.json"
+    if not path.is_file():
+        return False
+    meta = read_json(path, "the synthetic generator's dataset.json")
+    try:
+        params = meta["splits"][split]["params"]
+    except (KeyError, TypeError):
+        return False
+    if not isinstance(params, dict):
+        return False
+    # the rule of SynthConfig.camera_varies, on the recorded values
+    return (
+        params.get("focal_scale", [1.0, 1.0]) != [1.0, 1.0]
+        or params.get("focal_aspect", 0) != 0
+        or params.get("principal_point_jitter", 0) != 0
+    )
+
+
 def _synthetic_splits(root: Path) -> set[str]:
     """The splits a synthetic root's ``dataset.json`` names (none when it is absent or unreadable)."""
     path = root / "dataset.json"
@@ -346,8 +448,10 @@ class NocsRoot:
         """The frames of a split, in list order; the arguments and errors are :func:`nocs_frames`'."""
         root = self.path
         folder = self.folder(dataset)
+        given = intrinsics is not None
         if intrinsics is None:
             intrinsics = synthetic_intrinsics(root, split) if dataset == "synthetic" else DATASET_INTRINSICS[dataset]
+        per_frame = not given and dataset == "synthetic" and synthetic_cameras_vary(root, split)
         path = Path(list_file) if list_file is not None else list_path(root, dataset, split)
         if path.is_file() or not discover:
             names = read_split_list(path)
@@ -357,7 +461,10 @@ class NocsRoot:
                 raise FileNotFoundError(
                     f"{path}: no split list, and no {folder}/{split}/*/*_color.png frames under {root}"
                 )
-        return [NocsFrameRef(root, f"{folder}/{n}", dataset, split, intrinsics) for n in names]
+        return [
+            NocsFrameRef(root, f"{folder}/{n}", dataset, split, intrinsics, per_frame, record_camera=not given)
+            for n in names
+        ]
 
 
 def nocs_frames(
@@ -377,7 +484,8 @@ def nocs_frames(
         split: 'train', 'val' or 'test'.
         list_file: the split list (default ``<root>/<CAMERA|Real>/<split>_list.txt``).
         discover: when the list is missing, use the ``*_color.png`` files found instead of failing.
-        intrinsics: the camera (default: the dataset's preset; the synthetic scenes' dataset.json).
+        intrinsics: every frame's camera. Default: the dataset's preset (the synthetic scenes' ``dataset.json``),
+            where a generated frame's own camera, in its record, wins (:meth:`NocsFrameRef.read_intrinsics`).
     Raises:
         FileNotFoundError: the split list is missing (and ``discover`` is off, or nothing was found).
     """

@@ -4,7 +4,9 @@
 :class:`~monodiff9d.training.loop.Trainer` (the loop, logs, checkpoints, exact resume, signals and DDP are the
 harness's). What the depth network brings:
 
-* data: the frames of a NOCS-layout split (the project's generated scenes by default: colour + rendered depth),
+* data: the frames of a NOCS-layout split (the project's generated scenes by default: colour + the exact rendered
+  depth, ``_depth_clean.png`` where the generator also wrote a sensor-like ``_depth.png``: the target is the truth,
+  not a sensor's noise and holes; :meth:`~monodiff9d.data.frames.FrameRef.read_clean_depth`),
   resized once to the network size and kept in memory (:class:`DepthFrameSet`; the colour with the estimator's own
   resize, the depth by nearest neighbour so no value is invented across an edge), the target depth scaled to the
   network's canonical focal length (``focal_px / f``, 1 for the generator's camera). Pixels without a depth, or
@@ -155,7 +157,7 @@ class DepthFrameSet(torch.utils.data.Dataset):
     without an ``augment`` config), as ``(3, h, w)`` RGB in [0, 1] and ``(1, h, w)`` target depth.
 
     Args:
-        frames: frames with a colour image and a sensor depth.
+        frames: frames with a colour image and a depth (the exact one where present: ``read_clean_depth``).
         net: the network config (size, focal length, depth range).
         on_progress: called with 1 per frame read.
         augment: the run's config (its flips and colour jitter); None: items are not augmented.
@@ -180,7 +182,7 @@ class DepthFrameSet(torch.utils.data.Dataset):
         cams = []
         for i, ref in enumerate(frames):
             rgb = ref.read_color()
-            depth = ref.read_sensor_depth()
+            depth = ref.read_clean_depth()  # the exact depth where the data have one (not a sensor's noise)
             if depth.shape != rgb.shape[:2]:
                 raise ValueError(f"{ref.key}: depth is {depth.shape[::-1]} but the image is {rgb.shape[1::-1]}")
             intr = ref.read_intrinsics()

@@ -1,5 +1,9 @@
 """How wrong a depth estimate is, against the sensor depth.
 
+The reference is each frame's :meth:`~monodiff9d.data.frames.FrameRef.read_clean_depth`: the exact depth where
+the data have one beside a sensor-like ``_depth.png`` (the synthetic generator's ``_depth_clean.png``), else the
+sensor depth (REAL275, CAMERA25). "Sensor depth" below means that reference.
+
 * :func:`object_depth_error` compares a depth source with the sensor depth under each frame's ground-truth
   instance masks (the pixels MonoDiff9D back-projects), the measure of the paper's Fig. 1 (mean absolute
   depth error of the object points, about 10-20 cm for its DINOv2 depth on REAL275).
@@ -78,7 +82,7 @@ def object_depth_error(
     for ref in frames:
         rgb = ref.read_color()
         est = frame_depth(source, ref, rgb, ref.read_intrinsics()).astype(np.float64)  # the one depth check
-        gt_depth = ref.read_sensor_depth().astype(np.float64)
+        gt_depth = ref.read_clean_depth().astype(np.float64)  # the exact depth where the data have one
         gt = ref.read_ground_truth(model_extents)
         imap = ref.read_instance_map()
         both = (gt_depth > 0) & (est > 0) & np.isfinite(est)
@@ -165,7 +169,7 @@ def evaluate_depth(
     pixels = 0
     for ref in frames:
         rgb = ref.read_color()
-        gt = ref.read_sensor_depth().astype(np.float64)
+        gt = ref.read_clean_depth().astype(np.float64)  # the exact depth where the data have one
         name = getattr(estimator, "name", "estimator")
         est = check_depth_output(estimator(rgb, ref.read_intrinsics()), rgb.shape, f"{name} on {ref.key}")
         est = est.astype(np.float64)

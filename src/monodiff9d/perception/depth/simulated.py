@@ -6,6 +6,10 @@ be trained, evaluated and benchmarked against depth that is wrong in the ways su
 the weights. Its name (``simulated-lvm``) and its metadata (``{"simulated": True, ...}``) say so wherever
 results appear.
 
+The input is the frame's :meth:`~monodiff9d.data.frames.FrameRef.read_clean_depth`: the exact depth where the
+data have one beside a sensor-like ``_depth.png`` (the synthetic generator's ``_depth_clean.png``), else the sensor
+depth; an estimator errs from the truth, not from a sensor's noise and holes. "Sensor depth" below means it.
+
 The corruption of one frame's sensor depth ``D`` (metres, 0 = no depth), in this order:
 
 1. **Dropped thin parts** (``thin_px``): a grey-scale closing of the depth with a ``(2 thin_px + 1)``
@@ -248,7 +252,7 @@ class SimulatedLVMDepth:
                 "benchmark_tool": True,
                 "what": "the dataset's sensor depth corrupted like a monocular estimate (global scale, "
                 "low-frequency warp, blurred edges, dropped thin parts); not a depth model",
-                "input": "sensor depth",
+                "input": "the exact depth where the dataset has one (synthetic _depth_clean.png), else sensor depth",
                 "config": self.config.to_dict(),
             }
         )
@@ -257,7 +261,7 @@ class SimulatedLVMDepth:
         return f"SimulatedLVMDepth({self.config!r})"
 
     def __call__(self, ref: FrameRef, rgb: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
-        d = ref.read_sensor_depth()
+        d = ref.read_clean_depth()
         if d.shape != rgb.shape[:2]:
             raise ValueError(
                 f"{NAME} on {ref.key}: sensor depth is {d.shape[1]}x{d.shape[0]} "
