@@ -28,15 +28,21 @@ def generate_scenes(out: Path, *configs: dict) -> None:
     generate_in_child(out, *configs)
 
 
+# The generator's defaults but an exact _depth.png: the tests of samples and augmentation check that every
+# back-projected point lies in its label box (within the 1 mm quantisation), which a sensor's noise breaks. The
+# rest stays randomised (per-frame cameras, shadows, rooms, distractors, the colour camera's effects).
+EXACT_DEPTH = {"depth_noise": 0.0, "depth_edge_holes": 0.0, "depth_surface_holes": 0.0, "depth_hole_blobs": [0, 0]}
+
+
 @pytest.fixture(scope="session")
 def synth_root(tmp_path_factory) -> Path:
-    """Two tiny synthetic splits made by the project's generator (CAMERA layout)."""
+    """Two tiny synthetic splits made by the project's generator (CAMERA layout), with exact depth."""
     pytest.importorskip("monodiff9d.data.synthetic")
     out = tmp_path_factory.mktemp("synth")
     generate_scenes(
         out,
-        {"split": "train", "scenes": 2, "frames_per_scene": 2, "objects": [3, 5], "seed": 11},
-        {"split": "val", "scenes": 1, "frames_per_scene": 2, "objects": [2, 4], "seed": 11},
+        {"split": "train", "scenes": 2, "frames_per_scene": 2, "objects": [3, 5], "seed": 11, **EXACT_DEPTH},
+        {"split": "val", "scenes": 1, "frames_per_scene": 2, "objects": [2, 4], "seed": 11, **EXACT_DEPTH},
     )
     return out
 

@@ -391,8 +391,17 @@ class DepthTraining(FrameSetTraining):
         return {k: getattr(m, k) for k in ("abs_rel", "rmse_m", "object_mae_cm", "scale")}
 
     def provenance(self) -> dict[str, Any]:
-        camera = dataclasses.asdict(self.frames[0].read_intrinsics())
-        return {**super().provenance(), "camera": camera, "imagenet_init": self.imagenet}
+        # The split's camera (a generated split's base camera, which its frames may each jitter: NocsFrameRef's
+        # ``intrinsics``) and the range of the training frames' own focal lengths.
+        first = self.frames[0]
+        camera = dataclasses.asdict(getattr(first, "intrinsics", None) or first.read_intrinsics())
+        fx = [f.read_intrinsics().fx for f in self.frames]
+        return {
+            **super().provenance(),
+            "camera": camera,
+            "frame_fx_px": [min(fx), max(fx)],
+            "imagenet_init": self.imagenet,
+        }
 
     def extra_state(self) -> dict[str, Any]:
         return {"imagenet_init": self.imagenet}

@@ -151,10 +151,15 @@ def _place(foot: np.ndarray, radius: float, prints: list[np.ndarray], rng: np.ra
 
 
 def build_scene(
-    config: SynthConfig, scene_index: int, rng: np.random.Generator, clutter_rng: np.random.Generator
+    config: SynthConfig,
+    scene_index: int,
+    rng: np.random.Generator,
+    clutter_rng: np.random.Generator,
+    material_rng: np.random.Generator,
 ) -> Scene:
-    """Draw the objects, their materials and poses, the table and the background of a scene (from ``rng``), then
-    its room and distractors (from ``clutter_rng``, so that neither changes the objects).
+    """Draw the objects and their poses, the table and the background of a scene (from ``rng``), its room and
+    distractors (from ``clutter_rng``) and every object's and distractor's material (from ``material_rng``), so that
+    neither the clutter nor the material fields change the objects' shapes and poses.
 
     Objects are placed one by one at random table positions; a draw whose footprint (convex
     hull of the posed mesh in the table plane) overlaps an earlier one is retried, and an object
@@ -181,7 +186,7 @@ def build_scene(
         prints.append(foot + xz)
         roles = sorted({p.role for p in model.parts})
         band = next((p.label_band for p in model.parts if p.label_band is not None), None)
-        mats = {role: random_material(rng, role, band, style) for role in roles}
+        mats = {role: random_material(material_rng, role, band, style) for role in roles}
         iid = len(placed) + 1
         placed.append(
             PlacedObject(
@@ -219,7 +224,7 @@ def build_scene(
         tri, nrm = distractor_mesh(kind, clutter_rng)
         size = float(clutter_rng.uniform(*config.distractor_size_m))
         Rw = distractor_rotation(kind, clutter_rng)
-        mat = random_material(clutter_rng, "body", None, style)
+        mat = random_material(material_rng, "body", None, style)
         V = size * tri.reshape(-1, 3).astype(np.float64) @ Rw.T
         foot = _footprint(V[:, [0, 2]])
         xz = _place(foot, radius + 0.15, prints, clutter_rng)
