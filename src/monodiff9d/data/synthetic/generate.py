@@ -11,11 +11,12 @@ Output layout under ``out_dir`` (the NOCS/SPD one)::
 
 Random streams (``SeedSequence(seed, spawn_key=(split, i, ...))`` for scene ``i``): the objects,
 table and backdrop from ``(split, i, 0)``, the model points from ``(split, i, 1)``, the room and
-distractors from ``(split, i, 3)``, the materials of objects and distractors from ``(split, i, 7)``; frame ``j``'s camera pose and lights from
-``(split, i, 2, j)``, its intrinsics from ``(split, i, 4, j)``, its sensor depth from
-``(split, i, 5, j)`` and its colour-camera effects from ``(split, i, 6, j)``. So the data do not
-depend on the number of workers, on the order scenes finish, nor on resuming; and turning, say,
-the distractors, a material range or the image noise off leaves every other draw as it was.
+distractors from ``(split, i, 3)``, the materials of objects and distractors from ``(split, i, 7)``;
+frame ``j``'s camera pose and lights from ``(split, i, 2, j)``, its intrinsics from
+``(split, i, 4, j)``, its sensor depth from ``(split, i, 5, j)`` and its colour-camera effects from
+``(split, i, 6, j)``. So the data do not depend on the number of workers, on the order scenes
+finish, nor on resuming; and turning, say, the distractors, a material range or the image noise
+off leaves every other draw as it was.
 
 A frame is complete when its record exists and its files match it; a rerun verifies every
 frame and re-renders the others (the same bytes, as the streams are fixed). An interrupt (SIGINT,
