@@ -49,7 +49,10 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
             "(<frame>_files.json, written last); rerunning the same command verifies every frame against it and "
             "re-renders the frames that fail or have none. A split never shrinks: --scenes below what the split "
             "holds keeps (and completes) all of its scenes; use a new --out for a smaller split. Ctrl-C (SIGINT) or "
-            "SIGTERM stops at once, leaves only complete frames and exits 130 (143); rerun to resume.",
+            "SIGTERM stops at once, leaves only complete frames and exits 130 (143); rerun to resume. The defaults "
+            "randomise for sim-to-real: lights and shadows, materials, rooms, distractors, per-frame cameras, "
+            "sensor-like depth (the exact depth in <frame>_depth_clean.png) and colour-camera effects; "
+            "--ideal-sensor keeps the depth, colour and camera exact.",
             "monodiff9d synth --out data/ --scenes 10 --frames 10 --workers 2",
         ),
     )
@@ -72,6 +75,12 @@ def add_parser(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParse
         default=None,
         metavar="FX,FY,CX,CY,W,H",
         help=f"camera (default CAMERA25: {','.join(f'{v:g}' for v in CAMERA25_INTRINSICS)})",
+    )
+    p.add_argument(
+        "--ideal-sensor",
+        action="store_true",
+        help="exact depth and colour and the one camera (no depth noise or holes, no blur, noise, JPEG or colour "
+        "jitter, no intrinsics jitter); scenes, lights, materials, rooms and distractors still vary",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(run=run)
@@ -126,11 +135,13 @@ def _run(args: argparse.Namespace) -> int:
         from tqdm import tqdm
 
         from monodiff9d.data.synthetic import Interrupted, SynthConfig, existing_scenes, generate
+        from monodiff9d.data.synthetic.config import IDEAL_SENSOR
         from monodiff9d.geometry.camera import CAMERA25
         from monodiff9d.outputs import check_writer
 
     try:
         config = SynthConfig(
+            **(IDEAL_SENSOR if args.ideal_sensor else {}),
             split=args.split,
             seed=args.seed,
             scenes=args.scenes,

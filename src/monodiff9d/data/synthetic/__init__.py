@@ -4,7 +4,7 @@ Everything is deterministic for a seed: see :mod:`monodiff9d.data.synthetic.gene
 random streams and the output layout, :mod:`~monodiff9d.data.synthetic.writer` for the encodings.
 """
 
-from monodiff9d.data.synthetic.config import GENERATOR_VERSION, SPLITS, SynthConfig
+from monodiff9d.data.synthetic.config import GENERATOR_VERSION, IDEAL_SENSOR, SPLITS, TEXTURE_KINDS, SynthConfig
 from monodiff9d.data.synthetic.generate import Interrupted, Summary, existing_scenes, generate, generate_scene
 from monodiff9d.data.synthetic.meshes import CATEGORY_NAMES, ObjectModel, make_object
 from monodiff9d.data.synthetic.writer import coord_png_to_nocs, verify_frame
@@ -12,7 +12,9 @@ from monodiff9d.data.synthetic.writer import coord_png_to_nocs, verify_frame
 __all__ = [
     "CATEGORY_NAMES",
     "GENERATOR_VERSION",
+    "IDEAL_SENSOR",
     "SPLITS",
+    "TEXTURE_KINDS",
     "Interrupted",
     "ObjectModel",
     "Summary",

@@ -10,8 +10,9 @@ Output layout under ``out_dir`` (the NOCS/SPD one)::
     dataset.json                     generator version, seed, parameters and counts per split
 
 Random streams (``SeedSequence(seed, spawn_key=(split, i, ...))`` for scene ``i``): the objects,
-table and backdrop from ``(split, i, 0)``, the model points from ``(split, i, 1)``, the room and
-distractors from ``(split, i, 3)``, the materials of objects and distractors from ``(split, i, 7)``;
+table and backdrop from ``(split, i, 0)``, the model points from ``(split, i, 1)``, the room from
+``(split, i, 3)``, the distractors from ``(split, i, 8)``, the materials of objects and distractors
+from ``(split, i, 7)``;
 frame ``j``'s camera pose and lights from ``(split, i, 2, j)``, its intrinsics from
 ``(split, i, 4, j)``, its sensor depth from ``(split, i, 5, j)`` and its colour-camera effects from
 ``(split, i, 6, j)``. So the data do not depend on the number of workers, on the order scenes
@@ -228,7 +229,7 @@ def render_frame_files(
 def generate_scene(out_dir: str | Path, config: SynthConfig, scene_index: int) -> SceneResult:
     """Build scene ``scene_index``, verify its frames against their records and (re)write the others."""
     out_dir = Path(out_dir)
-    streams = (_rng(config, scene_index, 0), _rng(config, scene_index, 3), _rng(config, scene_index, 7))
+    streams = [_rng(config, scene_index, k) for k in (0, 3, 8, 7)]  # objects, room, distractors, materials
     scene = build_scene(config, scene_index, *streams)
     prng = _rng(config, scene_index, 1)
     models = {o.model_name: o.model.sample_points(config.model_points, prng) for o in scene.objects}

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from monodiff9d.data.synthetic.config import MAX_LIGHTS  # the shaders' light arrays hold this many
 from monodiff9d.geometry.camera import Intrinsics
 
 _VERT = """
@@ -57,7 +58,7 @@ uniform float code;         // instance code written to the id target (0 = not a
 uniform int is_object;      // 1: write NOCS; 0: the table
 uniform vec3 ambient;
 uniform int n_lights;
-uniform vec3 light_pos[4];  // camera frame, metres; light 0 is the key light
+uniform vec3 light_pos[4];  // camera frame, metres; light 0 is the key light (4: config.MAX_LIGHTS)
 uniform vec3 light_col[4];
 uniform int use_shadow;         // 1: light 0 is shadowed by the shadow map
 uniform sampler2D shadow_map;   // light-frame z (metres) of the nearest caster, 1e9 where none
@@ -196,8 +197,6 @@ class DrawItem:
     casts_shadow: bool = False
 
 
-#: The most point lights of a frame.
-MAX_LIGHTS = 4
 _NO_CASTER = 1.0e9  # the shadow map's clear value: no caster along that ray
 
 

@@ -154,12 +154,13 @@ def build_scene(
     config: SynthConfig,
     scene_index: int,
     rng: np.random.Generator,
+    room_rng: np.random.Generator,
     clutter_rng: np.random.Generator,
     material_rng: np.random.Generator,
 ) -> Scene:
-    """Draw the objects and their poses, the table and the background of a scene (from ``rng``), its room and
-    distractors (from ``clutter_rng``) and every object's and distractor's material (from ``material_rng``), so that
-    neither the clutter nor the material fields change the objects' shapes and poses.
+    """Draw the objects and their poses, the table and the background of a scene (from ``rng``), its room (from
+    ``room_rng``), its distractors (from ``clutter_rng``) and every object's and distractor's material (from
+    ``material_rng``), so that none of the room, clutter and material fields changes anything else.
 
     Objects are placed one by one at random table positions; a draw whose footprint (convex
     hull of the posed mesh in the table plane) overlaps an earlier one is retried, and an object
@@ -205,17 +206,18 @@ def build_scene(
     background = background_image(rng)
 
     room = None
-    if clutter_rng.random() < config.room_probability:
+    if room_rng.random() < config.room_probability:
         room = Room(
-            floor_y=-float(clutter_rng.uniform(0.65, 0.9)),
-            half_x=table_half + float(clutter_rng.uniform(0.3, 2.5)),
-            half_z=table_half + float(clutter_rng.uniform(0.3, 2.5)),
-            yaw=float(clutter_rng.uniform(0, 2 * np.pi)),
-            height=float(clutter_rng.uniform(2.3, 3.2)),
-            floor_texture=table_texture(clutter_rng),
-            floor_tex_scale=float(clutter_rng.uniform(0.3, 1.5)),
-            wall_texture=wall_texture(clutter_rng),
-            wall_tex_scale=float(clutter_rng.uniform(0.3, 1.5)),
+            floor_y=-float(room_rng.uniform(0.65, 0.9)),
+            # beyond the table's corners whatever the room's yaw (a corner through a wall would cover the table)
+            half_x=table_half * np.sqrt(2.0) + float(room_rng.uniform(0.3, 2.5)),
+            half_z=table_half * np.sqrt(2.0) + float(room_rng.uniform(0.3, 2.5)),
+            yaw=float(room_rng.uniform(0, 2 * np.pi)),
+            height=float(room_rng.uniform(2.3, 3.2)),
+            floor_texture=table_texture(room_rng),
+            floor_tex_scale=float(room_rng.uniform(0.3, 1.5)),
+            wall_texture=wall_texture(room_rng),
+            wall_tex_scale=float(room_rng.uniform(0.3, 1.5)),
         )
     clutter = []
     lo_d, hi_d = config.distractors
@@ -321,12 +323,13 @@ def sample_view(
     tint = rng.uniform(0.85, 1.0, 3)
     amb = tuple(float(x) for x in rng.uniform(*config.ambient) * tint)
     pos, col = [], []
+    key = rng.uniform(*config.light_intensity)
     for k in range(n_lights):
         lel = np.deg2rad(rng.uniform(*config.light_elevation_deg))
         laz, ld = rng.uniform(0, 2 * np.pi), rng.uniform(*config.light_distance_m)
         pw = focus + ld * _direction(lel, laz)
         pos.append(tuple(float(x) for x in R @ pw + t))
-        power = rng.uniform(*config.light_intensity) * (1.0 if k == 0 else rng.uniform(0.25, 0.75))
+        power = key * (1.0 if k == 0 else rng.uniform(0.25, 0.75))
         colour = kelvin_rgb(rng.uniform(*config.light_temperature_k)) * rng.uniform(0.9, 1.0, 3)
         col.append(tuple(float(x) for x in power * colour / n_lights**0.5))
     softness = float(rng.uniform(*config.shadow_softness_px))
