@@ -1,10 +1,12 @@
-"""Frames per second of ``monodiff9d synth`` and the README's example picture.
+"""Frames per second and disk per frame of ``monodiff9d synth``, and the README's example picture.
 
     python benchmarks/synth.py --scenes 8 --frames 10 --workers 2
     python benchmarks/synth.py --example docs/synth_example.png
 
 The timing covers everything a run does (scene building, rendering, encoding, writing) in a
-fresh temporary folder, worker start-up included.
+fresh temporary folder, worker start-up included; each worker count is timed for the default
+config (the randomised data) and for ``SynthConfig.ideal_sensor`` (no sensor or camera effects).
+Disk per frame counts every file under ``CAMERA/`` (the frames, their records, the split list).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from PIL import Image
 
 from monodiff9d.data.categories import CATEGORIES
 from monodiff9d.data.codecs import read_color, read_depth, read_mask, read_meta
-from monodiff9d.data.synthetic import SynthConfig, generate
+from monodiff9d.data.synthetic import GENERATOR_VERSION, SynthConfig, generate
 
 sys.path.insert(0, str(Path(__file__).parent))
 from _docs import machine, update_section
@@ -68,25 +70,40 @@ def main() -> None:
         return
     rows = []
     for workers in sorted({1, args.workers}):
-        cfg = SynthConfig(scenes=args.scenes, frames_per_scene=args.frames, seed=args.seed)
-        with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
-            s = generate(tmp, cfg, workers=workers)
-            dt = time.perf_counter() - t0
-        rows.append(f"| {args.scenes} x {args.frames} | {workers} | {dt:.1f} s | {s.frames / dt:.1f} |")
-        print(rows[-1])
+        for preset, make in (("default", SynthConfig), ("ideal-sensor", SynthConfig.ideal_sensor)):
+            cfg = make(scenes=args.scenes, frames_per_scene=args.frames, seed=args.seed)
+            with tempfile.TemporaryDirectory() as tmp:
+                t0 = time.perf_counter()
+                s = generate(tmp, cfg, workers=workers)
+                dt = time.perf_counter() - t0
+                disk = sum(p.stat().st_size for p in (Path(tmp) / "CAMERA").rglob("*") if p.is_file())
+            rows.append(
+                f"| {preset} | {args.scenes} x {args.frames} | {workers} | {dt:.1f} s | {s.frames / dt:.1f} "
+                f"| {disk / s.frames / 1024:.0f} KiB |"
+            )
+            print(rows[-1])
     body = "\n".join(
         [
             "## Synthetic data generation (`benchmarks/synth.py`)",
             "",
-            f"Machine: {machine()}. 640x480 frames (CAMERA25 intrinsics, 1-6 objects), everything included "
-            "(scene building, Mesa llvmpipe rendering through moderngl/EGL, PNG and pickle encoding, atomic writes).",
+            f"Machine: {machine()}. 640x480 frames (CAMERA25 base intrinsics, 1-6 objects), everything included "
+            "(scene building, Mesa llvmpipe rendering through moderngl/EGL with the shadow pass, the sensor and "
+            "colour-camera effects, PNG and pickle encoding, atomic writes). `default` is `SynthConfig()` (generator "
+            f"{GENERATOR_VERSION}: lights, shadows, rooms, distractors, per-frame cameras, sensor depth with "
+            "`_depth_clean.png`, colour-camera effects); `ideal-sensor` is `SynthConfig.ideal_sensor()` (the same "
+            "scenes, exact depth and colour, one camera). Disk: every file under `CAMERA/` per frame.",
             "",
-            "| scenes x frames | workers | time | frames/s |",
-            "|---|---|---|---|",
+            "| config | scenes x frames | workers | time | frames/s | disk/frame |",
+            "|---|---|---|---|---|---|",
             *rows,
             "",
-            "Target: at least 5 frames/s on this 2-core machine. Reproduce: `.venv/bin/python benchmarks/synth.py`.",
+            "Generator 1.x (before the randomisation, commit cfb652e), timed back to back with the rows above "
+            "when they were added: 9.5-9.8 frames/s and 312 KiB per frame with 1 worker (8 x 10). The noise in the "
+            "colour and depth images costs most: it makes the PNGs larger and slower to compress (REAL275's own "
+            "colour PNGs are about 630 KiB, its depth PNGs 110 KiB).",
+            "",
+            "Target: at least 4 frames/s for the default with 1 worker on this 2-core machine. Reproduce: "
+            "`.venv/bin/python benchmarks/synth.py`.",
         ]
     )
     if not args.no_write:

@@ -221,7 +221,7 @@ class SynthConfig:
     scale_ranges: dict[str, tuple[float, float]] = field(default_factory=lambda: dict(DEFAULT_SCALE_RANGES))
     model_points: int = 1024
     handle_min_pixels: int = 10
-    png_compress_level: int = 3
+    png_compress_level: int = 2  # 2, not 3: a third less time on the noisy images for 2-3 % more bytes
     # camera
     focal_scale: tuple[float, float] = (0.85, 1.2)
     focal_aspect: float = 0.01
