@@ -30,12 +30,13 @@ from _docs import machine, update_section
 
 
 def example(path: Path, seed: int) -> None:
-    """A 2x2 panel (RGB, depth, instance mask, NOCS map) of one generated frame, 640x480 PNG."""
+    """A 2x2 panel (RGB, sensor depth, instance mask, NOCS map) of one generated frame (the defaults), 640x480 PNG."""
     with tempfile.TemporaryDirectory() as tmp:
         generate(tmp, SynthConfig(scenes=1, frames_per_scene=1, seed=seed, objects=(5, 6)))
         d = Path(tmp) / "CAMERA" / "train" / "00000"
         rgb = read_color(d / "0000_color.png")
-        depth = read_depth(d / "0000_depth.png", units_per_metre=1.0)  # millimetres
+        # millimetres (read as metres: the depth check refuses a map beyond 100 m, so not with units_per_metre=1)
+        depth = read_depth(d / "0000_depth.png") * 1000.0
         mask = read_mask(d / "0000_mask.png")
         coord = read_color(d / "0000_coord.png")  # the file's channels, as a picture
         meta = read_meta(d / "0000_meta.txt")
