@@ -479,3 +479,33 @@ def test_frame_record_with_the_optional_exact_depth_and_the_camera(tmp_path):
     record_path(tmp_path, 1).unlink()
     assert remove_partial_frames(tmp_path, 2) == 1
     assert not any(p.exists() for p in frame_paths(tmp_path, 1, (*files, "depth_clean.png")).values())
+
+
+def test_cli_ideal_sensor(tmp_path, capsys):
+    import argparse
+
+    from monodiff9d.cli import synth as synth_cli
+
+    parser = argparse.ArgumentParser(prog="monodiff9d")
+    synth_cli.add_parser(parser.add_subparsers(dest="command", required=True))
+    out = tmp_path / "ideal"
+    argv = [
+        "synth",
+        "--out",
+        str(out),
+        "--scenes",
+        "1",
+        "--frames",
+        "1",
+        "--intrinsics",
+        "144.375,144.375,79.5,59.5,160,120",
+    ]
+    args = parser.parse_args([*argv, "--ideal-sensor", "--no-progress"])
+    assert args.run(args) == 0, capsys.readouterr().err
+    params = json.loads((out / "dataset.json").read_text())["splits"]["train"]["params"]
+    assert params == SynthConfig.ideal_sensor(scenes=1, frames_per_scene=1, intrinsics=SMALL_CAM).content_params()
+    assert not list(out.glob("CAMERA/train/*/*_depth_clean.png"))
+    assert read_frame_camera(out / "CAMERA/train/00000/0000_files.json") == SMALL_CAM
+    # the same folder without the flag: other parameters, refused
+    args = parser.parse_args([*argv, "--no-progress"])
+    assert args.run(args) == 2 and "other parameters" in capsys.readouterr().err
