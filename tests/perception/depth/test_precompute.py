@@ -177,7 +177,10 @@ def test_batches_and_failures(root):
     est = Batching()
     s = precompute_depth(frames, EstimatorDepth(est), suffix="b_depth.npy", batch_size=3)
     assert est.batches == [3] and s.done == 4 and s.metadata == {"kind": "test"} and s.source == "estimator:batching"
-    assert read_depth_array(frames[3].side_file("b_depth.npy"))[0, 0] == pytest.approx(0.5775)
+    # the estimator got the frame's own camera (the generator jitters it per frame)
+    assert read_depth_array(frames[3].side_file("b_depth.npy"))[0, 0] == pytest.approx(
+        frames[3].read_intrinsics().fx / 1000
+    )
 
     bad = Batching(bad=frames[1].read_color().mean())
     s = precompute_depth(frames, EstimatorDepth(bad), suffix="c_depth.npy", batch_size=4)

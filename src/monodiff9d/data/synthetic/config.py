@@ -8,7 +8,9 @@ sensor and camera effects off (exact depth and colour, the one camera) for data 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any
 
 from monodiff9d.config_check import check_types, show
@@ -57,7 +59,7 @@ _EXPECTED = {
     "texture_kinds": f"a list of texture kind names (of {', '.join(TEXTURE_KINDS)})",
 }
 
-# (min, max) fields: what the checker says they should be, and the range the values must lie in.
+# (min, max) fields of numbers and the range both values must lie in; then those of integers.
 _PAIRS: dict[str, tuple[float, float]] = {
     "camera_distance_m": (0.1, 10.0),
     "camera_elevation_deg": (5.0, 90.0),
@@ -94,28 +96,29 @@ _UNIT = (
     "motion_blur_probability",
     "jpeg_probability",
 )
-for _name in _PAIRS:
-    _EXPECTED.setdefault(_name, "a (min, max) tuple of 2 numbers")
-for _name in _INT_PAIRS:
-    _EXPECTED.setdefault(_name, "a (min, max) tuple of 2 integers")
+_EXPECTED.update({name: "a (min, max) tuple of 2 numbers" for name in _PAIRS if name not in _EXPECTED})
+_EXPECTED.update({name: "a (min, max) tuple of 2 integers" for name in _INT_PAIRS if name not in _EXPECTED})
 
-#: :meth:`SynthConfig.ideal_sensor`'s values: no sensor or image effects and the one camera of ``intrinsics``.
-IDEAL_SENSOR: dict[str, Any] = {
-    "focal_scale": (1.0, 1.0),
-    "focal_aspect": 0.0,
-    "principal_point_jitter": 0.0,
-    "depth_noise": 0.0,
-    "depth_edge_holes": 0.0,
-    "depth_surface_holes": 0.0,
-    "depth_hole_blobs": (0, 0),
-    "image_noise": (0.0, 0.0),
-    "exposure_ev": (0.0, 0.0),
-    "white_balance": 0.0,
-    "saturation": (1.0, 1.0),
-    "blur_probability": 0.0,
-    "motion_blur_probability": 0.0,
-    "jpeg_probability": 0.0,
-}
+#: :meth:`SynthConfig.ideal_sensor`'s values: no sensor or image effects and the one camera of ``intrinsics``
+#: (read-only).
+IDEAL_SENSOR: Mapping[str, Any] = MappingProxyType(
+    {
+        "focal_scale": (1.0, 1.0),
+        "focal_aspect": 0.0,
+        "principal_point_jitter": 0.0,
+        "depth_noise": 0.0,
+        "depth_edge_holes": 0.0,
+        "depth_surface_holes": 0.0,
+        "depth_hole_blobs": (0, 0),
+        "image_noise": (0.0, 0.0),
+        "exposure_ev": (0.0, 0.0),
+        "white_balance": 0.0,
+        "saturation": (1.0, 1.0),
+        "blur_probability": 0.0,
+        "motion_blur_probability": 0.0,
+        "jpeg_probability": 0.0,
+    }
+)
 
 
 def _pair(name: str, v: tuple[float, float], lo: float, hi: float) -> None:

@@ -370,7 +370,7 @@ def _room_items(room: Room, view: View) -> list[DrawItem]:
     ]
     half_h = room.height / 2
     up = np.array([0.0, room.floor_y + half_h, 0.0])
-    # Each wall: a plane whose local y (its normal) points into the room; local x along the wall, z up.
+    # Each wall: a plane whose local y (its normal) points into the room; local x along the wall, z vertical.
     for normal, along, dist, width in (
         (np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0]), room.half_z, room.half_x),
         (np.array([0.0, 0.0, -1.0]), np.array([-1.0, 0.0, 0.0]), room.half_z, room.half_x),
