@@ -16,6 +16,8 @@ Every inspected frame's files are read in full with the readers of :mod:`monodif
   CAMERA25's 3-channel encoding; an 8-bit, zero-byte or unreadable file is an error naming the file
   and the expected encoding), ``_mask.png`` (8-bit ids), ``_coord.png`` (8-bit RGB, when present),
   ``_meta.txt`` (when present: ``instance_id class_id model`` lines, ids unique, classes 0..6),
+  the generator's ``_depth_clean.png`` (its exact depth, when present: as the depth) and ``_files.json``
+  (its record, when present: a camera of the image's size, if it names one),
   ``_label.pkl`` (keys, shapes and equal lengths, see :func:`~monodiff9d.data.nocs.read_label`),
   every monocular depth file ``<frame>_*depth.npy`` (numeric, ``(H, W)`` or ``(1, 1, H, W)``,
   finite), and, when ``mrcnn_results/<split>/`` exists, the frame's Mask R-CNN results pickle
@@ -84,6 +86,8 @@ from monodiff9d.data.categories import CATEGORIES, DATASET_INTRINSICS, category
 from monodiff9d.data.codecs import check_depth, read_color, read_coord, read_depth, read_mask, read_meta, read_npy
 from monodiff9d.data.frames import BACKGROUND_ID, FrameRef, resolve_root
 from monodiff9d.data.nocs import (
+    CLEAN_DEPTH_SUFFIX,
+    FRAME_RECORD_SUFFIX,
     MODEL_FILES,
     NOCS_SPLITS,
     RESULTS_SUBDIRS,
@@ -92,6 +96,7 @@ from monodiff9d.data.nocs import (
     list_path,
     model_extents,
     nocs_frames,
+    read_frame_camera,
     read_model_points,
     read_mrcnn,
     results_name,
@@ -454,6 +459,16 @@ def _inspect_nocs(
         c = r.read(coord, read_coord, coord)
         if c is not None:
             r.shape(coord, c.shape)
+    clean = ref.side_file(CLEAN_DEPTH_SUFFIX)  # the generator's exact depth beside a sensor-like _depth.png
+    if CLEAN_DEPTH_SUFFIX in suffixes or clean.is_file():
+        d = r.read(clean, read_depth, clean)
+        if d is not None:
+            r.shape(clean, d.shape)
+    record = ref.side_file(FRAME_RECORD_SUFFIX)  # the generator's record: the frame's own camera, if any
+    if FRAME_RECORD_SUFFIX in suffixes or record.is_file():
+        cam = r.read(record, read_frame_camera, record)
+        if cam is not None:
+            r.shape(record, (cam.height, cam.width))
     for suffix in sorted(s for s in suffixes if s.endswith("depth.npy")):
         path = ref.side_file(suffix)
         r.side_files.append(suffix)

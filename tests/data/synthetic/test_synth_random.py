@@ -509,3 +509,21 @@ def test_cli_ideal_sensor(tmp_path, capsys):
     # the same folder without the flag: other parameters, refused
     args = parser.parse_args([*argv, "--no-progress"])
     assert args.run(args) == 2 and "other parameters" in capsys.readouterr().err
+
+
+def test_data_check_decodes_the_exact_depth_and_the_record_camera(variants, tmp_path):
+    import shutil
+
+    from monodiff9d.data.check import check_root
+
+    root = tmp_path / "sensor"
+    shutil.copytree(variants["sensor"], root)
+    assert check_root(root).ok
+    scene = root / "CAMERA/train/00000"
+    (scene / "0000_depth_clean.png").write_bytes(b"not a png")
+    rec = json.loads((scene / "0001_files.json").read_text())
+    rec["intrinsics"] = {**rec["intrinsics"], "width": 320, "cx": 159.5}  # another image size
+    (scene / "0001_files.json").write_text(json.dumps(rec))
+    report = check_root(root)
+    text = report.format()
+    assert not report.ok and "0000_depth_clean.png" in text and "0001_files.json: 320x120 but" in text, text
