@@ -269,7 +269,10 @@ def _look_from(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 def shadow_frustum(eye: np.ndarray, centre: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray, float]:
     """The key light's view (4, 4), projection (4, 4) and focal factor for casters within the sphere
-    (``centre``, ``radius``; camera frame, metres): the narrowest perspective frustum from ``eye`` that holds it."""
+    (``centre``, ``radius``; camera frame, metres): the narrowest perspective frustum from ``eye`` that holds it.
+
+    A light within (or almost within) the sphere gets an 80-degree half-angle: casters beside or behind it then cast
+    no shadow (rare: the default lights are 0.8-3 m from the scene, the casters within about 0.8 m of its centre)."""
     view = _look_from(eye, centre)
     d = float(np.linalg.norm(centre - eye))
     half = min(np.arcsin(min(radius / max(d, 1e-6), 0.95)) * 1.05 + 0.01, np.deg2rad(80.0))
