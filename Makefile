@@ -25,8 +25,8 @@ demo: $(VENV)/.installed
 # The release weights in weights/ (see weights/README.md): the synthetic-trained depth network and segmenter,
 # trained by the project's own commands from the recorded configs and seeds (about 45 minutes on 2 CPU cores).
 weights: $(VENV)/.installed
-	$(BIN)/monodiff9d synth --out data/synth --scenes 40 --frames 5 --split train --seed 100 --workers 2
-	$(BIN)/monodiff9d synth --out data/synth --scenes 8 --frames 5 --split val --seed 101 --workers 2
+	$(BIN)/monodiff9d synth --out data/release --scenes 1000 --frames 4 --split train --seed 100 --workers 2
+	$(BIN)/monodiff9d synth --out data/release --scenes 25 --frames 4 --split val --seed 101 --workers 2
 	$(BIN)/monodiff9d train-depth --config configs/depth.yaml
 	$(BIN)/monodiff9d synth --out data/synth_seg --scenes 500 --frames 2 --split train --seed 200 --workers 2
 	$(BIN)/monodiff9d synth --out data/synth_seg --scenes 20 --frames 2 --split val --seed 201 --workers 2

@@ -19,6 +19,7 @@ TINY_DEPTH_SETS = (
     "batch_size=2",
     "val_every=null",
     "threads=1",
+    "cpu_amp=false",  # the release config's bfloat16 autocast; the tiny networks' tests pin float32
 )
 
 TINY_MODEL = {

@@ -131,16 +131,20 @@ def _train_config(root: Path, out: Path, **kw) -> DepthTrainConfig:
     return DepthTrainConfig(**{**base, **kw})
 
 
+STEPS = 150
+
+
 def test_training_lowers_the_depth_error(synth, tmp_path):
-    """40 steps (batch 4, tiny CNN at 128x96, about 3 s) on the 4 generated training frames: their AbsRel falls
-    to at most half the untrained network's and below 0.15 (seen: 0.267 -> 0.038), and the object-pixel error
-    falls too (seen: 20.4 -> 8.9 cm)."""
+    """150 steps (batch 4, tiny CNN at 128x96, about 10 s) on the 4 generated training frames: their AbsRel falls
+    to at most half the untrained network's and below 0.15, and the object-pixel error falls too (seen with the
+    randomised generator 2.0 frames, rooms and per-frame cameras: AbsRel 0.564 -> 0.048 and 43.6 -> 3.4 cm in 200
+    steps; 40 steps, enough for generator 1.x's frames, reached only 0.365)."""
     frames = nocs_frames(synth, "synthetic", "train")
-    tr = Trainer(DepthTraining(_train_config(synth, tmp_path / "run")))
+    tr = Trainer(DepthTraining(_train_config(synth, tmp_path / "run", max_steps=STEPS)))
     before = evaluate_depth(tr.task.estimator(tr.net), frames)
     logs = tr.fit()
     after = evaluate_depth(tr.task.estimator(tr.net), frames)
-    assert len(logs) == 40 and tr.step == 40
+    assert len(logs) == STEPS and tr.step == STEPS
     assert after.abs_rel <= 0.5 * before.abs_rel and after.abs_rel < 0.15, (before.format(), after.format())
     assert after.object_mae_cm < before.object_mae_cm
     assert np.mean([g.loss for g in logs[-5:]]) < np.mean([g.loss for g in logs[:5]])
@@ -149,9 +153,9 @@ def test_training_lowers_the_depth_error(synth, tmp_path):
     img, cam = frames[0].read_color(), frames[0].read_intrinsics()
     np.testing.assert_array_equal(est(img, cam), tr.task.estimator(tr.net)(img, cam))
     prov = est.metadata["training"]
-    assert prov["steps"] == 40 and prov["seed"] == 0 and prov["frames"] == 4
+    assert prov["steps"] == STEPS and prov["seed"] == 0 and prov["frames"] == 4
     assert prov["data_root"] == str(synth.resolve()) and prov["camera"]["fx"] == 577.5
-    assert "git_commit" in prov and prov["train_config"]["max_steps"] == 40
+    assert "git_commit" in prov and prov["train_config"]["max_steps"] == STEPS
 
 
 def test_frame_set_targets_follow_the_focal_length(synth):

@@ -271,7 +271,7 @@ def test_sigterm_stops_train_depth_with_a_checkpoint_the_resume_continues(tiny_s
     step = int(m[2])
     assert m[1] == "SIGTERM" and Path(m[3]) == out / "checkpoints" / f"step_{step:08d}.pt" and step < 200
     assert "train-depth --config" in m[4] and m[4].endswith(
-        f"--set threads=1 --set data_root={tiny_synth} --set out_dir={out}"
+        f"--set threads=1 --set cpu_amp=false --set data_root={tiny_synth} --set out_dir={out}"
     )
     assert not leftovers(out) and not (out / "depth_net.pt").exists()
     assert stopped.seconds < 30  # the step, its checkpoint and the interpreter exit (seconds on a busy CPU)
