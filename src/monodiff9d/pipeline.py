@@ -303,6 +303,13 @@ def check_min_score(value: Any, name: str = "min_score") -> float:
     return checked_number(name, value, 0.0, 1.0)
 
 
+def model_sample(model: torch.nn.Module) -> SampleConfig:
+    """How a network's objects are cut: at its ``config.crop_size`` (the crop side it was trained on), 1024 points;
+    the defaults for a module without a :class:`~monodiff9d.model.config.ModelConfig`."""
+    crop = getattr(getattr(model, "config", None), "crop_size", DEFAULT_SAMPLE.crop_size)
+    return DEFAULT_SAMPLE if crop == DEFAULT_SAMPLE.crop_size else SampleConfig(crop_size=crop)
+
+
 class MonoDiff9DPipeline:
     """Model + diffusion config + (optional) depth estimator and segmenter.
 
@@ -312,7 +319,8 @@ class MonoDiff9DPipeline:
         depth: a :class:`~monodiff9d.perception.base.DepthEstimator`, a registry name (``"dinov2-dpt"``,
             ``"synthetic-trained"``, ...; options in ``depth_options``) or None (depth then comes per call).
         segmenter: a :class:`~monodiff9d.perception.base.Segmenter`, a registry name or None (masks per call).
-        sample: crop / point settings (must match the model's training: 192 px, 1024 points by default).
+        sample: crop / point settings; None: the model's (its ``config.crop_size``, 1024 points), what it was
+            trained on.
         point_seed: seeds the point draws (image ``i`` of a call, detection ``j``); with the sampling generator's
             seed it makes every output reproducible. An integer in [0, 2**64 - 1].
         min_score: detections below this score (in [0, 1]) are dropped before pose estimation.
@@ -327,7 +335,7 @@ class MonoDiff9DPipeline:
         segmenter: Any = None,
         depth_options: Mapping[str, Any] | None = None,
         segmenter_options: Mapping[str, Any] | None = None,
-        sample: SampleConfig = DEFAULT_SAMPLE,
+        sample: SampleConfig | None = None,
         point_seed: int = 0,
         min_score: float = 0.0,
     ) -> None:
@@ -337,7 +345,7 @@ class MonoDiff9DPipeline:
         self.diffusion = diffusion
         self.depth = _resolve("depth", depth, depth_options)
         self.segmenter = _resolve("segmenter", segmenter, segmenter_options)
-        self.sample = sample
+        self.sample = sample if sample is not None else model_sample(model)
         self.point_seed = check_seed(point_seed, "point_seed")
         self.min_score = min_score
         self._schedulers: dict[int, Any] = {}

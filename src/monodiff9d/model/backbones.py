@@ -18,10 +18,16 @@ Every backbone maps an ImageNet-normalised crop ``(B, 3, S, S)`` (torchvision's 
 
 Building a backbone never reads a file or the network: weights come only from
 :func:`load_pretrained_backbone`, which checks every key and shape (errors name the file).
+
+Training levers (:class:`monodiff9d.training.pose.PoseTrainConfig`, measured by ``benchmarks/pose_step.py``):
+:func:`rgb_stages` lists a backbone's stages in input order, :func:`freeze_rgb_stages` takes the first of them
+out of training and :func:`rgb_train_mode` keeps them (and, if asked, every BatchNorm) in eval mode;
+:func:`float32_depthwise` runs the depthwise convolutions in float32 under autocast.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib.resources
 import itertools
 import os
@@ -206,6 +212,101 @@ def build_rgb_backbone(config: ModelConfig | str) -> nn.Module:
             return TinyCNN()
         return TinyCNN(config.tiny_cnn_widths, config.tiny_cnn_stem_stride)
     raise ValueError(f"rgb_backbone: expected one of {RGB_BACKBONES}, got {name!r}")
+
+
+def rgb_stages(backbone: nn.Module) -> list[tuple[nn.Module, ...]]:
+    """The stages of an RGB backbone built by :func:`build_rgb_backbone`, in input order, each as its modules.
+
+    ``resnet18``: the stem (``conv1``, ``bn1``), then ``layer1`` .. ``layer4``; ``efficientnet_lite0``: the stem
+    (``conv_stem``, ``bn1``), the seven block stages ``blocks.0`` .. ``blocks.6`` and the head (``conv_head``,
+    ``bn2``); ``tiny_cnn``: its conv-BN-ReLU stages. As many as :attr:`ModelConfig.rgb_stages
+    <monodiff9d.model.config.ModelConfig.rgb_stages>` says.
+    """
+    if isinstance(backbone, EfficientNetLite0):
+        n = backbone.net
+        return [(n.conv_stem, n.bn1), *((b,) for b in n.blocks), (n.conv_head, n.bn2)]
+    if isinstance(backbone, ResNet18):
+        return [
+            (backbone.conv1, backbone.bn1),
+            *((m,) for m in (backbone.layer1, backbone.layer2, backbone.layer3, backbone.layer4)),
+        ]
+    if isinstance(backbone, TinyCNN):
+        return [(s,) for s in backbone.stages]
+    raise TypeError(f"rgb_stages: not an RGB backbone of this project: {type(backbone).__name__}")
+
+
+def freeze_rgb_stages(backbone: nn.Module, stages: int) -> None:
+    """Take the first ``stages`` stages of ``backbone`` (:func:`rgb_stages`) out of training: their parameters get
+    ``requires_grad = False`` (no gradient, and the optimiser leaves them out). With the input needing no gradient
+    either, autograd records nothing for them: their backward is skipped, not only their update. Keep them in eval
+    mode too (:func:`rgb_train_mode`), or their BatchNorm statistics would still move.
+
+    Raises:
+        ValueError: ``stages`` outside ``0 .. len(rgb_stages(backbone))``.
+    """
+    all_stages = rgb_stages(backbone)
+    if not 0 <= stages <= len(all_stages):
+        raise ValueError(f"freeze_rgb_stages: expected 0..{len(all_stages)} stages, got {stages}")
+    for stage in all_stages[:stages]:
+        for m in stage:
+            m.requires_grad_(False)
+
+
+def rgb_train_mode(backbone: nn.Module, frozen_stages: int = 0, freeze_bn: bool = False) -> None:
+    """Call after ``net.train()``: the first ``frozen_stages`` stages back in eval mode (their BatchNorm normalises
+    with, and keeps, the running statistics); with ``freeze_bn`` every BatchNorm of the backbone in eval mode (its
+    affine parameters still train)."""
+    for stage in rgb_stages(backbone)[:frozen_stages]:
+        for m in stage:
+            m.eval()
+    if freeze_bn:
+        for m in backbone.modules():
+            if isinstance(m, nn.modules.batchnorm._BatchNorm):
+                m.eval()
+
+
+class _Float32UnderAutocast:
+    """Mixin of a convolution that computes in float32 even under autocast: its input cast up, its output float32
+    (the next layer's autocast casts it down again where that layer runs in bfloat16)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if torch.is_autocast_enabled(x.device.type):
+            with torch.autocast(x.device.type, enabled=False):
+                return super().forward(x.float())  # type: ignore[misc]
+        return super().forward(x)  # type: ignore[misc]
+
+
+@functools.cache
+def _float32_class(cls: type) -> type:
+    name = f"Float32{cls.__name__}"
+    sub = type(name, (_Float32UnderAutocast, cls), {"__module__": __name__, "__qualname__": name})
+    globals()[name] = sub  # found by name, so that a module holding one still pickles
+    return sub
+
+
+def float32_depthwise(backbone: nn.Module, enabled: bool = True) -> int:
+    """Run the depthwise convolutions of ``backbone`` (``groups == in_channels > 1``: EfficientNet-Lite0's
+    ``conv_dw``; ResNet18 and ``tiny_cnn`` have none) in float32 under autocast; ``enabled=False`` undoes it.
+
+    The modules keep their parameters and names (the ``state_dict`` is unchanged); only their class becomes a
+    subclass with that ``forward``. On the CPU, oneDNN's bfloat16 backward of a depthwise convolution is many
+    times slower than its float32 one (its weight gradient most: 100-160 ms against 17-32 ms for Lite0's 5x5
+    layers at batch 32), while the pointwise convolutions gain from bfloat16 (AMX); so under ``cpu_amp`` the
+    mixed backbone is the fastest (``benchmarks/pose_step.py``). Returns the number of convolutions changed.
+    """
+    count = 0
+    for m in backbone.modules():
+        if not isinstance(m, nn.Conv2d) or not 1 < m.groups == m.in_channels:
+            continue
+        cls = type(m)
+        if enabled and not isinstance(m, _Float32UnderAutocast):
+            m.__class__ = _float32_class(cls)
+        elif not enabled and isinstance(m, _Float32UnderAutocast):
+            m.__class__ = cls.__mro__[2]  # (Float32X, the mixin, X, ...)
+        else:
+            continue
+        count += 1
+    return count
 
 
 def packaged_lite0_weights() -> Path:

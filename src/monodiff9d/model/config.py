@@ -31,6 +31,12 @@ RGB_BACKBONES: tuple[str, ...] = ("resnet18", "efficientnet_lite0", "tiny_cnn")
 #: 512; EfficientNet-Lite0 without its classifier: 1280). ``tiny_cnn``'s is its last width
 #: (:attr:`ModelConfig.tiny_cnn_widths`). The backbones are in :mod:`monodiff9d.model.backbones`.
 BACKBONE_WIDTH: Mapping[str, int] = MappingProxyType({"resnet18": 512, "efficientnet_lite0": 1280})
+#: Stages of the pretrained-architecture RGB backbones, in input order (what a training run's
+#: ``freeze_rgb_stages`` counts): ResNet18's stem (conv1, bn1) and layer1..4; EfficientNet-Lite0's stem
+#: (conv_stem, bn1), its seven block stages and its head (conv_head, bn2). ``tiny_cnn`` has one per width.
+BACKBONE_STAGES: Mapping[str, int] = MappingProxyType({"resnet18": 5, "efficientnet_lite0": 9})
+#: The smallest RGB crop side: every backbone halves it five times.
+MIN_CROP_SIZE = 32
 
 
 @dataclass(frozen=True)
@@ -42,7 +48,12 @@ class ModelConfig:
     """
 
     # --- condition encoder ---------------------------------------------------------------------
-    #: RGB backbone on the masked 192x192 crop; ``resnet18`` is torchvision's, without ``fc``;
+    #: Side of the square RGB crop the network is trained on and fed, pixels (192 in the paper). The
+    #: backbones pool globally, so any side runs, but a network sees the crops of its training: the
+    #: training and validation samples and the pipeline's (:class:`monodiff9d.pipeline.MonoDiff9DPipeline`)
+    #: are cut at this size. At least 32 (every backbone halves the side five times).
+    crop_size: int = 192
+    #: RGB backbone on the masked ``crop_size`` crop; ``resnet18`` is torchvision's, without ``fc``;
     #: ``efficientnet_lite0`` is timm's ``tf_efficientnet_lite0`` without its classifier, whose
     #: ImageNet weights ship as a package (:mod:`monodiff9d.model.backbones`).
     rgb_backbone: RgbBackbone = "resnet18"
@@ -93,6 +104,10 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         check_types(self, "model.")  # every field against its annotation, the YAML key named
+        if self.crop_size < MIN_CROP_SIZE:
+            raise ValueError(
+                f"ModelConfig.crop_size: expected an integer >= {MIN_CROP_SIZE} (pixels), got {self.crop_size}"
+            )
         if self.rgb_backbone not in RGB_BACKBONES:
             raise ValueError(f"ModelConfig.rgb_backbone: expected one of {RGB_BACKBONES}, got {self.rgb_backbone!r}")
         if self.block_type not in BLOCK_TYPES:
@@ -133,6 +148,13 @@ class ModelConfig:
         if self.rgb_backbone == "tiny_cnn":
             return self.tiny_cnn_widths[-1]
         return BACKBONE_WIDTH[self.rgb_backbone]
+
+    @property
+    def rgb_stages(self) -> int:
+        """Stages of the RGB backbone (:data:`BACKBONE_STAGES`; ``tiny_cnn``: one per width), in input order."""
+        if self.rgb_backbone == "tiny_cnn":
+            return len(self.tiny_cnn_widths)
+        return BACKBONE_STAGES[self.rgb_backbone]
 
     @property
     def uses_time(self) -> bool:

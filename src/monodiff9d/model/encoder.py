@@ -195,6 +195,8 @@ class ConditionEncoder(nn.Module):
         super().__init__()
         self.config = config
         self.rgb_backbone = build_rgb_backbone(config)
+        #: The RGB backbone's weights and input in ``channels_last`` (:meth:`use_channels_last`).
+        self.rgb_channels_last = False
         self.rgb_proj = (
             nn.Linear(config.backbone_width, config.global_dim) if config.backbone_width != config.global_dim else None
         )
@@ -217,11 +219,23 @@ class ConditionEncoder(nn.Module):
             self.rgb_cross = CrossAttentionBlock(dim, heads, hidden, eps)
             self.points_cross = CrossAttentionBlock(dim, heads, hidden, eps)
 
+    def use_channels_last(self, enabled: bool = True) -> ConditionEncoder:
+        """Keep the RGB backbone's weights in ``channels_last`` and convert its input to it (``enabled=False``: back
+        to the default layout). The same function up to float rounding; oneDNN's CPU kernels for that layout are
+        faster, its depthwise-convolution backward most (``benchmarks/pose_step.py``). A layout, not a weight: the
+        ``state_dict`` holds the same values and loads into either."""
+        fmt = torch.channels_last if enabled else torch.contiguous_format
+        self.rgb_backbone.to(memory_format=fmt)
+        self.rgb_channels_last = enabled
+        return self
+
     def forward(self, rgb: torch.Tensor, points: torch.Tensor) -> Condition:
         if rgb.ndim != 4 or rgb.shape[1] != 3:
             raise ValueError(f"encode: rgb must be (B, 3, S, S), got {tuple(rgb.shape)}")
         if points.ndim != 3 or points.shape[2] != 3 or points.shape[0] != rgb.shape[0]:
             raise ValueError(f"encode: points must be ({rgb.shape[0]}, N, 3), got {tuple(points.shape)}")
+        if self.rgb_channels_last:
+            rgb = rgb.contiguous(memory_format=torch.channels_last)
         f_rgb = self.rgb_backbone(rgb)
         if self.rgb_proj is not None:
             f_rgb = self.rgb_proj(f_rgb)
