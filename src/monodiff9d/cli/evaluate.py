@@ -168,9 +168,8 @@ def _chosen_frames(args: argparse.Namespace):
     return frames, extents, dataset, sub
 
 
-def _test_loader(args: argparse.Namespace, frames: list, extents, dataset: str, sub: str):
-    """``(loader, masks kind)``: the test frames with the ``--masks`` and ``--depth`` sources, 4 frames a batch."""
-    from monodiff9d.data.loaders import TestDataset, make_test_loader
+def _test_sources(args: argparse.Namespace, extents, dataset: str, sub: str):
+    """``(masks, depth, masks kind)``: the ``--masks`` and ``--depth`` sources of the test frames, checked."""
     from monodiff9d.perception.selection import depth_for_frames, masks_for_frames, resolve_masks
 
     # The same source choices as training validation (data.depth / data.val_masks), so the names mean the same.
@@ -185,8 +184,15 @@ def _test_loader(args: argparse.Namespace, frames: list, extents, dataset: str, 
         keys=("--masks", "--masks-option", "--masks-dir"),
     )
     depth = depth_for_frames(args.depth, dict(args.depth_option), keys=("--depth", "--depth-option"))
-    ds = TestDataset(frames, masks, depth, seed=args.seed, model_extents=extents)
-    return make_test_loader(ds, frames_per_batch=4, num_workers=args.workers), masks_kind
+    return masks, depth, masks_kind
+
+
+def _test_loader(args: argparse.Namespace, frames: list, extents, masks, depth, sample):
+    """The test frames, cut as the pipeline's ``sample`` says (the model's crop size), 4 frames a batch."""
+    from monodiff9d.data.loaders import TestDataset, make_test_loader
+
+    ds = TestDataset(frames, masks, depth, sample=sample, seed=args.seed, model_extents=extents)
+    return make_test_loader(ds, frames_per_batch=4, num_workers=args.workers)
 
 
 def _predict(args: argparse.Namespace, pipe, loader, n_frames: int) -> tuple[list, float]:
@@ -334,9 +340,10 @@ def run(args: argparse.Namespace) -> int:
     # refuse before the predictions, not after
     check_output_dir(args.out, force=args.force, command="evaluate", inputs=_inputs(args))
     frames, extents, dataset, sub = _chosen_frames(args)
-    loader, masks_kind = _test_loader(args, frames, extents, dataset, sub)
+    masks, depth, masks_kind = _test_sources(args, extents, dataset, sub)
     pipe = MonoDiff9DPipeline.from_pretrained(args.checkpoint, device=args.device)
     pipe.check_sampling(args.steps, args.hypotheses, names=("--steps", "--hypotheses"))  # the model's bound on S
+    loader = _test_loader(args, frames, extents, masks, depth, pipe.sample)
     results, seconds = _predict(args, pipe, loader, len(frames))
     variants = [args.iou] + (["legacy"] if args.iou != "legacy" else [])
     evals = {v: evaluate(results, iou_variant=v) for v in variants}

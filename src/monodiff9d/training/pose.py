@@ -19,7 +19,13 @@ optimiser and the schedule::
     optim: {lr_min: 1.0e-6, lr_max: 1.0e-4, step_size: 20000}
     max_steps: 300000
 
-``configs/paper.yaml`` is the paper's recipe; ``configs/compact.yaml`` trains the compact model on a CPU.
+``configs/paper.yaml`` is the paper's recipe; ``configs/compact.yaml`` trains the compact model on a CPU;
+``configs/release_pose.yaml`` the ImageNet EfficientNet-Lite0 network with the step levers below.
+
+Step levers (:class:`PoseTrainConfig`; measured by ``benchmarks/pose_step.py``, docs/benchmarks.md "Pose training
+step"): ``cpu_amp`` (bfloat16 autocast on the CPU), ``float32_depthwise`` (its depthwise convolutions in float32),
+``channels_last`` (the RGB backbone's memory layout), ``freeze_bn`` (the backbone's BatchNorm statistics fixed),
+``freeze_rgb_stages`` (its first stages not trained) and ``model.crop_size`` (the RGB crop side).
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ from monodiff9d.data.augment import AUGMENT_MODES, AugmentConfig
 from monodiff9d.data.batch import ObjectBatch
 from monodiff9d.data.frames import DATA_ENV
 from monodiff9d.data.loaders import (
+    DEFAULT_SAMPLE,
     MixedBatchSampler,
     MixedDataset,
     TestDataset,
@@ -47,12 +54,13 @@ from monodiff9d.data.loaders import (
     make_test_loader,
 )
 from monodiff9d.data.nocs import nocs_frames, split_model_extents
+from monodiff9d.data.samples import SampleConfig
 from monodiff9d.data.subsets import spread_subset
 from monodiff9d.diffusion.config import DiffusionConfig
 from monodiff9d.diffusion.config import preset as diffusion_preset
 from monodiff9d.diffusion.loss import noise_loss, training_targets
 from monodiff9d.diffusion.schedule import make_train_scheduler
-from monodiff9d.model.backbones import load_pretrained_backbone
+from monodiff9d.model.backbones import float32_depthwise, freeze_rgb_stages, load_pretrained_backbone, rgb_train_mode
 from monodiff9d.model.config import ModelConfig
 from monodiff9d.model.network import MonoDiff9DNet
 from monodiff9d.model.pose import pack_pose
@@ -229,6 +237,25 @@ class PoseTrainConfig(RunConfig):
             ``efficientnet_lite0`` only. Otherwise a file: torchvision's ResNet18 weights (e.g.
             ``resnet18-f37072fd.pth`` from torchvision's cache, as the official code starts from) or
             EfficientNet-Lite0 weights, for the model's backbone.
+
+    The step levers (how the RGB backbone trains; none changes the network or its weights file, and each is off by
+    default, the earlier behaviour; ``benchmarks/pose_step.py`` measures them):
+
+    Attributes:
+        channels_last: the RGB backbone's weights and input in ``channels_last`` memory layout
+            (:meth:`~monodiff9d.model.encoder.ConditionEncoder.use_channels_last`): the same function up to float
+            rounding, faster with oneDNN's CPU kernels.
+        float32_depthwise: under autocast (``cpu_amp`` on the CPU, ``amp`` on CUDA), the RGB backbone's depthwise
+            convolutions compute in float32 (:func:`~monodiff9d.model.backbones.float32_depthwise`): on the CPU,
+            their bfloat16 backward is several times slower than the float32 one. No effect without autocast, nor on
+            a backbone without depthwise convolutions (only EfficientNet-Lite0 has them).
+        freeze_bn: every BatchNorm of the RGB backbone in eval mode: it normalises with, and keeps, the running
+            statistics of the pretrained start (its affine parameters still train). Needs ``rgb_backbone_init``.
+        freeze_rgb_stages: the first this many stages of the RGB backbone are not trained (no gradient, not in the
+            optimiser, in eval mode), from 0 (none) to ``model.rgb_stages`` (all; see
+            :data:`~monodiff9d.model.config.BACKBONE_STAGES`): Lite0's stem is stage 1, ``blocks.0`` stage 2, ...
+            Needs ``rgb_backbone_init``. A run resumes only with the value it was checkpointed with (the
+            optimiser holds the trained parameters).
     """
 
     out_dir: str = "runs/monodiff9d"
@@ -242,6 +269,10 @@ class PoseTrainConfig(RunConfig):
     data: DataConfig = field(default_factory=DataConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     rgb_backbone_init: str | None = None
+    channels_last: bool = False
+    float32_depthwise: bool = False
+    freeze_bn: bool = False
+    freeze_rgb_stages: int = 0
 
     SECTIONS: ClassVar[Mapping[str, Any]] = {
         "model": lambda d: ModelConfig.preset(d.pop("preset", "paper"), **d),
@@ -257,6 +288,22 @@ class PoseTrainConfig(RunConfig):
                 f"rgb_backbone_init: 'imagenet' (the packaged weights) exists for rgb_backbone efficientnet_lite0 "
                 f"only, not {self.model.rgb_backbone!r}; give a weights file instead"
             )
+        stages = self.model.rgb_stages
+        if not 0 <= self.freeze_rgb_stages <= stages:
+            raise ValueError(
+                f"freeze_rgb_stages: expected an integer in [0, {stages}] (the stages of rgb_backbone "
+                f"{self.model.rgb_backbone}), got {self.freeze_rgb_stages}"
+            )
+        for name in ("freeze_bn", "freeze_rgb_stages"):
+            if getattr(self, name) and self.rgb_backbone_init is None:
+                raise ValueError(
+                    f"{name}: freezing keeps what the RGB backbone starts from, worth it only for pretrained weights; "
+                    "set rgb_backbone_init (e.g. imagenet for efficientnet_lite0)"
+                )
+
+    def sample_config(self) -> SampleConfig:
+        """How the training and validation samples are cut: at the network's ``model.crop_size``."""
+        return SampleConfig(crop_size=self.model.crop_size)
 
     def resolved(self, environ: Mapping[str, str] | None = None) -> PoseTrainConfig:
         """A copy with the data's null roots taken from ``$MONODIFF9D_DATA`` (:meth:`DataConfig.resolved`)."""
@@ -291,11 +338,14 @@ def training_splits(cfg: DataConfig) -> list[tuple[int, str, str, str]]:
     return splits
 
 
-def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDataset], list[int]]:
+def build_training_datasets(
+    cfg: DataConfig, seed: int, sample: SampleConfig = DEFAULT_SAMPLE
+) -> tuple[list[TrainingDataset], list[int]]:
     """The training sources present (synthetic, real) and their per-batch object counts.
 
     Null roots are resolved from ``$MONODIFF9D_DATA`` (:meth:`DataConfig.resolved`). Each source
     reads its split's ``obj_models`` pickle when present, so SPD-style labels without sizes work.
+    ``sample``: how the objects are cut (the crop side: :meth:`PoseTrainConfig.sample_config`).
     """
     cfg = cfg.resolved()
     augment = None if cfg.augment == "none" else AugmentConfig(mode=cfg.augment)
@@ -311,6 +361,7 @@ def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDa
                 depth,
                 augment=augment,
                 seed=seed + offset,
+                sample=sample,
                 model_extents=extents,
                 cache_bytes=cfg.frame_cache_mb * 2**20,
             )
@@ -322,9 +373,9 @@ def build_training_datasets(cfg: DataConfig, seed: int) -> tuple[list[TrainingDa
     return sources, sizes
 
 
-def build_validation_loader(cfg: DataConfig, num_workers: int = 0):
+def build_validation_loader(cfg: DataConfig, num_workers: int = 0, sample: SampleConfig = DEFAULT_SAMPLE):
     """The validation frames (:attr:`DataConfig.val_frames`, spread out, seeded) with the configured
-    mask source; None when no validation source is configured."""
+    mask source, cut as ``sample`` says; None when no validation source is configured."""
     cfg = cfg.resolved()
     if cfg.val_root is None or cfg.val_dataset is None:
         return None
@@ -340,7 +391,7 @@ def build_validation_loader(cfg: DataConfig, num_workers: int = 0):
         model_extents=extents,
     )
     depth = depth_for_frames(cfg.depth, cfg.depth_options)
-    ds = TestDataset(frames, masks, depth, seed=cfg.val_seed, model_extents=extents)
+    ds = TestDataset(frames, masks, depth, sample=sample, seed=cfg.val_seed, model_extents=extents)
     return make_test_loader(ds, frames_per_batch=4, num_workers=num_workers)
 
 
@@ -398,6 +449,14 @@ class PoseTraining(TrainingTask):
         net = MonoDiff9DNet(cfg.model)
         if pretrained and cfg.rgb_backbone_init is not None:
             load_pretrained_backbone(net, cfg.model.rgb_backbone, cfg.rgb_backbone_init)
+        # The levers: set on the network itself, so that a resumed run (which loads its checkpoint into this
+        # network) has them too.
+        backbone = net.encoder.rgb_backbone
+        freeze_rgb_stages(backbone, cfg.freeze_rgb_stages)
+        if cfg.float32_depthwise:
+            float32_depthwise(backbone)
+        if cfg.channels_last:
+            net.encoder.use_channels_last()
         return net
 
     def check_inputs(self) -> None:
@@ -416,10 +475,9 @@ class PoseTraining(TrainingTask):
     def make_optimizer(self, net: nn.Module) -> torch.optim.Optimizer:
         o = self.config.optim
         # The fused kernel updates every parameter in one pass (CPU and CUDA); the default per-tensor loop costs a
-        # quarter of a compact step on a CPU. Same Adam, to float rounding.
-        return torch.optim.Adam(
-            net.parameters(), lr=o.lr_max, betas=o.betas, weight_decay=o.weight_decay, fused=o.fused
-        )
+        # quarter of a compact step on a CPU. Same Adam, to float rounding. The frozen stages are left out.
+        params = [p for p in net.parameters() if p.requires_grad]
+        return torch.optim.Adam(params, lr=o.lr_max, betas=o.betas, weight_decay=o.weight_decay, fused=o.fused)
 
     def make_lr_scheduler(self, optimizer: torch.optim.Optimizer) -> torch.optim.lr_scheduler.LRScheduler:
         return make_lr_scheduler(optimizer, self.config.optim)
@@ -430,7 +488,7 @@ class PoseTraining(TrainingTask):
 
     def batches(self, start_step: int, generator: torch.Generator) -> torch.utils.data.DataLoader:
         cfg, info = self.config, self.info
-        sources, sizes = build_training_datasets(cfg.data, cfg.seed)
+        sources, sizes = build_training_datasets(cfg.data, cfg.seed, cfg.sample_config())
         base = MixedBatchSampler([len(s) for s in sources], sizes, cfg.data.batches_per_epoch, cfg.seed)
         sampler = StepBatchSampler(base.global_batch, start_step, cfg.max_steps, info.rank, info.world_size)
         return step_loader(
@@ -442,6 +500,12 @@ class PoseTraining(TrainingTask):
             pin_memory=self.device.type == "cuda",
             prefetch_factor=4,
         )
+
+    def train_mode(self, net: nn.Module) -> None:
+        """Training mode, with the frozen stages (and, under ``freeze_bn``, every BatchNorm of the RGB backbone) in
+        eval mode."""
+        net.train()
+        rgb_train_mode(net.encoder.rgb_backbone, self.config.freeze_rgb_stages, self.config.freeze_bn)
 
     def loss(self, module: nn.Module, batch: ObjectBatch) -> tuple[torch.Tensor, Mapping[str, float]]:
         cfg = self.config
@@ -469,7 +533,7 @@ class PoseTraining(TrainingTask):
     def validation_loader(self):
         """The validation frames' loader (built once; None when no validation source is configured)."""
         if not self._val_built:
-            self._val_loader = build_validation_loader(self.config.data)
+            self._val_loader = build_validation_loader(self.config.data, sample=self.config.sample_config())
             self._val_built = True
         return self._val_loader
 
