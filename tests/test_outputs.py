@@ -309,3 +309,26 @@ def test_a_swap_that_fails_half_way_puts_the_earlier_output_back(tmp_path, monke
     monkeypatch.undo()
     assert sorted(p.name for p in target.iterdir()) == [MARKER, "first.json"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_a_signal_as_the_staging_folder_is_made_removes_it(tmp_path, monkeypatch):
+    """A SIGTERM that arrives while the staging folder is being made is deferred to the end of that block: it must
+    still remove the folder (it was raised before the clean-up was armed, and the folder stayed; seen once under
+    load in tests/cli/test_signals.py)."""
+    import os
+    import signal
+
+    import monodiff9d.outputs as outputs
+    from monodiff9d.training.interrupt import Interrupted, raise_on_signals
+
+    marked = outputs._mark
+
+    def mark_then_signal(folder, command):
+        marked(folder, command)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(outputs, "_mark", mark_then_signal)
+    out = tmp_path / "outs" / "out"
+    with pytest.raises(Interrupted), raise_on_signals(), staged_output_dir(out, force=False, command="predict"):
+        pytest.fail("the body must not run")
+    assert list((tmp_path / "outs").iterdir()) == []

@@ -368,10 +368,12 @@ def staged_output_dir(
     partial, old = hidden_sibling(target, "partial"), hidden_sibling(target, "old")
     for leftover in (partial, old):
         _clear_leftover(leftover, flag)
-    with signals_deferred():
-        partial.mkdir()
-        _mark(partial, command)  # from the start: a leftover of a killed run is recognised as this module's
     try:
+        # Inside the try: a signal deferred here is raised when the block ends, and must remove the folder too (a
+        # SIGTERM arriving just as the folder was made left it behind).
+        with signals_deferred():
+            partial.mkdir()
+            _mark(partial, command)  # from the start: a leftover of a killed run is recognised as this module's
         yield partial
     except BaseException:
         with signals_deferred():
