@@ -23,7 +23,9 @@ demo: $(VENV)/.installed
 	$(BIN)/monodiff9d demo --out demo_output
 
 # The release weights in weights/ (see weights/README.md): the synthetic-trained depth network and segmenter,
-# trained by the project's own commands from the recorded configs and seeds (about 45 minutes on 2 CPU cores).
+# trained by the project's own commands from the recorded configs and seeds. Being rebuilt for issue 22: the release
+# set (4000 frames, about 17 min to generate) and the 12000-step depth recipe (about 3.5 h on one core); the
+# segmenter still trains on its earlier set, and the pose model is not part of it yet.
 weights: $(VENV)/.installed
 	$(BIN)/monodiff9d synth --out data/release --scenes 1000 --frames 4 --split train --seed 100 --workers 2
 	$(BIN)/monodiff9d synth --out data/release --scenes 25 --frames 4 --split val --seed 101 --workers 2
