@@ -52,9 +52,14 @@ LABELS = dict(zip(METRICS, ("3D50", "3D75", "5°5cm", "10°5cm", "10°10cm", "10
 #: 0.29 s (float32). ``x0-patch-stem`` measures what it costs in accuracy.
 PATCH_STEM = {"tiny_cnn_widths": (32, 64, 128, 128), "tiny_cnn_stem_stride": 4, "feature_transform": False}
 
+#: The step levers of ``configs/release_pose.yaml``: those that keep float32, and the bfloat16 ones.
+RELEASE_LEVERS = {"channels_last": True, "freeze_bn": True, "freeze_rgb_stages": 3}
+BF16_LEVERS = {"cpu_amp": True, "float32_depthwise": True}
+
 #: name -> (model overrides, diffusion preset and overrides, description). Model keys starting with
 #: ``_`` are run settings: ``_init`` (RGB backbone init), ``_amp`` (bfloat16 autocast), ``_steps`` and
-#: ``_lr_step`` (override --steps / --lr-step), ``_data`` ((scenes, frames per scene) of its own train split).
+#: ``_lr_step`` (override --steps / --lr-step), ``_data`` ((scenes, frames per scene) of its own train split),
+#: ``_train`` (fields of the training config: the step levers of ``benchmarks/pose_step.py``).
 CONFIGS: dict[str, tuple[dict, dict, str]] = {
     "paper": ({}, {"preset": "paper"}, "the paper's objective: epsilon, linear betas, leading [500, 0], x0 clip"),
     "regression": ({"diffusion": False}, {"preset": "paper"}, "the regression twin (diffusion=False), same loss"),
@@ -91,6 +96,24 @@ CONFIGS: dict[str, tuple[dict, dict, str]] = {
         {"rgb_backbone": "efficientnet_lite0", "_init": "imagenet", "_steps": 150},
         {"preset": "x0"},
         "x0 preset, RGB backbone EfficientNet-Lite0 from ImageNet (instead of tiny_cnn from scratch), 150 steps",
+    ),
+    # The step levers of configs/release_pose.yaml (benchmarks/pose_step.py), which also keep what the ImageNet start
+    # learnt (BatchNorm statistics; the stem and blocks.0-1), and the same in float32 (no bfloat16). Against x0-lite0
+    # at the same step, they show what the levers cost in accuracy.
+    "x0-lite0-release": (
+        {
+            "rgb_backbone": "efficientnet_lite0",
+            "_init": "imagenet",
+            "_steps": 150,
+            "_train": {**RELEASE_LEVERS, **BF16_LEVERS},
+        },
+        {"preset": "x0"},
+        "x0-lite0 with the release step levers (bf16 + fp32 depthwise, channels_last, frozen BN and stages 1-3)",
+    ),
+    "x0-lite0-release-fp32": (
+        {"rgb_backbone": "efficientnet_lite0", "_init": "imagenet", "_steps": 150, "_train": RELEASE_LEVERS},
+        {"preset": "x0"},
+        "x0-lite0-release in float32 (channels_last, frozen BN and stages 1-3), 150 steps",
     ),
     "unit": (
         {},
@@ -231,7 +254,7 @@ def build_config(name: str, args) -> tuple[PoseTrainConfig, dict]:
         tensorboard=False,
         rgb_backbone_init=run["_init"],
     )
-    return cfg, run
+    return cfg.replace(**run.get("_train", {})), run
 
 
 def train_root(args, data: tuple[int, int]) -> Path:
