@@ -188,3 +188,4 @@ def test_the_release_config_loads_with_its_levers():
     assert cfg.model.rgb_backbone == "efficientnet_lite0" and cfg.rgb_backbone_init == "imagenet"
     assert cfg.diffusion.prediction_type == "sample"  # the x0 preset
     assert cfg.cpu_amp and cfg.channels_last and cfg.float32_depthwise
+    assert cfg.freeze_bn and cfg.freeze_rgb_stages == 3 and cfg.model.crop_size == 192  # bf16 goes with frozen BN

@@ -251,6 +251,9 @@ class PoseTrainConfig(RunConfig):
             a backbone without depthwise convolutions (only EfficientNet-Lite0 has them).
         freeze_bn: every BatchNorm of the RGB backbone in eval mode: it normalises with, and keeps, the running
             statistics of the pretrained start (its affine parameters still train). Needs ``rgb_backbone_init``.
+            Pair it with ``cpu_amp``: CPU autocast runs train-mode BatchNorm in bfloat16, batch statistics and their
+            backward included, which turns the backbone's gradient far from float32's (cosine ~0.72 on a batch);
+            with frozen BatchNorm it stays within ~0.995 (docs/benchmarks.md, "bfloat16 and the gradient").
         freeze_rgb_stages: the first this many stages of the RGB backbone are not trained (no gradient, not in the
             optimiser, in eval mode), from 0 (none) to ``model.rgb_stages`` (all; see
             :data:`~monodiff9d.model.config.BACKBONE_STAGES`): Lite0's stem is stage 1, ``blocks.0`` stage 2, ...
