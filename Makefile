@@ -24,14 +24,12 @@ demo: $(VENV)/.installed
 
 # The release weights in weights/ (see weights/README.md): the synthetic-trained depth network and segmenter,
 # trained by the project's own commands from the recorded configs and seeds. Being rebuilt for issue 22: the release
-# set (4000 frames, about 17 min to generate) and the 12000-step depth recipe (about 3.5 h on one core); the
-# segmenter still trains on its earlier set, and the pose model is not part of it yet.
+# set (4000 frames, about 7 min to generate with 2 workers), the 12000-step depth recipe (about 3.5 h on one core)
+# and the segmenter on the same set; the pose model is not part of it yet.
 weights: $(VENV)/.installed
 	$(BIN)/monodiff9d synth --out data/release --scenes 1000 --frames 4 --split train --seed 100 --workers 2
 	$(BIN)/monodiff9d synth --out data/release --scenes 25 --frames 4 --split val --seed 101 --workers 2
 	$(BIN)/monodiff9d train-depth --config configs/depth.yaml
-	$(BIN)/monodiff9d synth --out data/synth_seg --scenes 500 --frames 2 --split train --seed 200 --workers 2
-	$(BIN)/monodiff9d synth --out data/synth_seg --scenes 20 --frames 2 --split val --seed 201 --workers 2
 	$(BIN)/monodiff9d train-segmenter --config configs/segmenter.yaml
 	mkdir -p weights
 	cp runs/depth/depth_net.pt weights/depth_net.pt.tmp && mv weights/depth_net.pt.tmp weights/depth_net.pt

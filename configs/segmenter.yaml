@@ -1,12 +1,12 @@
 # The synthetic-trained instance segmenter (perception backend `synthetic-trained`): torchvision's Mask R-CNN
 # on an ImageNet EfficientNet-Lite0 + FPN, trained on the project's generated scenes only (nothing downloaded).
-#   monodiff9d synth --out data/synth_seg --scenes 500 --frames 2 --split train --seed 200 --workers 2
-#   monodiff9d synth --out data/synth_seg --scenes 20 --frames 2 --split val --seed 201 --workers 2
+# Data: the release set (generator 2.0, sim-to-real randomisation), shared with configs/depth.yaml:
+#   monodiff9d synth --out data/release --scenes 1000 --frames 4 --split train --seed 100 --workers 2
+#   monodiff9d synth --out data/release --scenes 25 --frames 4 --split val --seed 101 --workers 2
 #   monodiff9d train-segmenter --config configs/segmenter.yaml
 # then: perception.segmenter("synthetic-trained", checkpoint="runs/segmenter/segmenter.pt").
-# Time on a 2-core CPU: an ESTIMATE, not measured end to end: 0.5-0.8 s a step (batch 2 at 427 x 320, one
-# torch thread, measured on a machine shared with other jobs) -> 2000 steps in about 20-27 minutes, plus
-# about 1 minute of generation and a validation pass of 40 frames at the end.
+# 4000 steps of batch 2 are two passes over the 4000 training frames. Time: one torch thread for the step and one
+# loader process; see weights/README.md for the measured time of the release run.
 net:
   backbone: efficientnet_lite0
   feature_stages: [2, 4, 6]         # FPN on strides 8, 16, 32 (+ a pooled stride-64 level)
@@ -21,7 +21,7 @@ net:
   rpn_batch_size_per_image: 128
   box_batch_size_per_image: 128
   detections_per_image: 30
-data_root: data/synth_seg
+data_root: data/release
 dataset: synthetic
 split: train
 val_dataset: synthetic
@@ -44,7 +44,7 @@ lr_schedule: cosine
 min_lr_factor: 0.01
 grad_clip_norm: 10.0
 backbone_init: imagenet
-max_steps: 2000
+max_steps: 4000
 log_every: 20
 ckpt_every: 250
 seed: 0
