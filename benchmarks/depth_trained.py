@@ -4,14 +4,19 @@ REAL275 frame.
 Run: ``.venv/bin/python benchmarks/depth_trained.py [--config configs/depth.yaml] [--checkpoint CKPT]
 [--set KEY=VALUE ...]``; writes the ``depth_trained`` section of docs/benchmarks.md.
 
-* Data: the config's ``data_root`` (``data/synth``, the scenes of configs/compact.yaml); when its train / val split
-  is missing it is generated first (``monodiff9d synth``: train 40 scenes x 5 frames, seed 100; val 8 x 5, seed
-  101, in a child process).
+* Data: the config's ``data_root`` (``data/release``, the release set of configs/depth.yaml); when its train / val
+  split is missing it is generated first (``monodiff9d synth``: train 1000 scenes x 4 frames, seed 100; val 25 x 4,
+  seed 101, in a child process). Two more held-out splits are generated when missing, of seeds no training or
+  validation uses: ``--test-root`` (``data/heldout``, seed 900, 20 x 4 frames, the generator's default cameras) and
+  ``--focal-root`` (``data/heldout_f900``, seed 901, 20 x 4 frames, base focal length 900 px instead of CAMERA25's
+  577.5: with the generator's 0.85-1.2 jitter, 765-1080 px, beyond the 491-693 px the network trained on, so the
+  row checks the focal correction of :class:`~monodiff9d.perception.depth.trained.SyntheticTrainedDepth`).
 * Model: ``--checkpoint`` when given; else ``<out_dir>/depth_net.pt`` when it was trained with this very config
   for all of ``max_steps``; else the config is trained (``Trainer(DepthTraining(cfg))``, resuming
   ``<out_dir>/checkpoints/last.pt`` when it belongs to the same run), about 15-23 minutes on a 2-core CPU for
   configs/depth.yaml (an estimate).
-* Scores (:func:`monodiff9d.perception.depth.evaluate.evaluate_depth`, at 640x480, against the sensor depth): AbsRel,
+* Scores (:func:`monodiff9d.perception.depth.evaluate.evaluate_depth`, at 640x480, against the exact rendered depth
+  of generated frames and the sensor depth of the real one): AbsRel,
   RMSE (m), the mean |error| of the object pixels under the ground-truth masks (cm) and the median scale ratio
   (estimate / sensor), on every frame of the held-out val split (another seed than the training split), on a
   spread-out subset of the training frames (the gap shows over-fitting), and on the one REAL275 test frame of
@@ -54,12 +59,18 @@ def _override(text: str) -> tuple[str, object]:
     return key.strip(), yaml.safe_load(value)
 
 
-def generate(root: Path, split: str, scenes: int, frames: int, seed: int) -> None:
+#: The base camera of the ``--focal-root`` split: 900 px focal length, CAMERA25's image and principal point.
+LONG_FOCAL = "900,900,319.5,239.5,640,480"
+
+
+def generate(root: Path, split: str, scenes: int, frames: int, seed: int, intrinsics: str | None = None) -> None:
     if (root / "CAMERA" / f"{split}_list.txt").is_file():
         return
     # A child process: rendering loads Mesa's LLVM, which clashes with triton in this process.
     cmd = [sys.executable, "-m", "monodiff9d.cli.main", "synth", "--out", str(root), "--split", split]
     cmd += ["--scenes", str(scenes), "--frames", str(frames), "--seed", str(seed), "--workers", "2", "--no-progress"]
+    if intrinsics is not None:
+        cmd += ["--intrinsics", intrinsics]
     print("generating:", " ".join(cmd[2:]), flush=True)
     subprocess.run(cmd, check=True)
 
@@ -118,9 +129,12 @@ def main() -> int:
     ap.add_argument("--config", type=Path, default=REPO / "configs" / "depth.yaml")
     ap.add_argument("--set", dest="overrides", type=_override, action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--checkpoint", type=Path, default=None, help="score this checkpoint instead of training")
-    ap.add_argument("--train-scenes", type=int, default=40)
-    ap.add_argument("--val-scenes", type=int, default=8)
-    ap.add_argument("--frames", type=int, default=5, help="frames per scene of generated splits")
+    ap.add_argument("--train-scenes", type=int, default=1000)
+    ap.add_argument("--val-scenes", type=int, default=25)
+    ap.add_argument("--frames", type=int, default=4, help="frames per scene of generated splits")
+    ap.add_argument("--test-root", type=Path, default=REPO / "data" / "heldout", help="held-out split, seed 900")
+    ap.add_argument("--focal-root", type=Path, default=REPO / "data" / "heldout_f900", help="900 px focal, seed 901")
+    ap.add_argument("--test-scenes", type=int, default=20, help="scenes of each of the two extra held-out splits")
     ap.add_argument("--data-seed", type=int, default=100, help="train seed; val uses seed + 1")
     ap.add_argument("--train-eval-frames", type=int, default=40, help="training frames scored (spread out)")
     ap.add_argument("--real-root", type=Path, default=SHARED / "data" / "real275")
@@ -134,6 +148,8 @@ def main() -> int:
     root = Path(cfg.data_root)
     generate(root, cfg.split, args.train_scenes, args.frames, args.data_seed)
     generate(Path(cfg.val_root), cfg.val_split, args.val_scenes, args.frames, args.data_seed + 1)
+    generate(args.test_root, "val", args.test_scenes, args.frames, 900)
+    generate(args.focal_root, "val", args.test_scenes, args.frames, 901, LONG_FOCAL)
 
     train_time = None
     ckpt = args.checkpoint
@@ -146,8 +162,12 @@ def main() -> int:
     val_frames = nocs_frames(cfg.val_root, cfg.val_dataset, cfg.val_split)
     train_sub = [train_frames[i] for i in evenly_spaced(len(train_frames), args.train_eval_frames)]
     real_frames = nocs_frames(args.real_root, "Real", "test", discover=True)
+    test_frames = nocs_frames(args.test_root, "synthetic", "val")
+    focal_frames = nocs_frames(args.focal_root, "synthetic", "val")
 
     results = {
+        "test": evaluate_depth(est, test_frames),
+        "focal": evaluate_depth(est, focal_frames),
         "val": evaluate_depth(est, val_frames),
         "train": evaluate_depth(est, train_sub),
         "real": evaluate_depth(est, real_frames),
@@ -157,7 +177,7 @@ def main() -> int:
     def constant(rgb, cam):
         return np.full(rgb.shape[:2], med, np.float32)
 
-    floor = {"val": evaluate_depth(constant, val_frames), "real": evaluate_depth(constant, real_frames)}
+    floor = {k: evaluate_depth(constant, f) for k, f in (("test", test_frames), ("real", real_frames))}
     rgb, cam = real_frames[0].read_color(), real_frames[0].read_intrinsics()
     infer_ms = 1000 * median_time(lambda: est(rgb, cam), 5)
     for k, m in results.items():
@@ -172,6 +192,7 @@ def main() -> int:
     else:
         trained = f"loaded from `{ckpt}`"
     train_seed, val_seed = split_seed(root, cfg.split), split_seed(Path(cfg.val_root), cfg.val_split)
+    test_seed, focal_seed = split_seed(args.test_root, "val"), split_seed(args.focal_root, "val")
     other = "another seed" if train_seed is None or train_seed != val_seed else "THE SAME SEED as the training split"
     body = f"""## Synthetic-trained depth
 
@@ -180,15 +201,19 @@ def main() -> int:
 {c.input_width}x{c.input_height}, {prov.get("steps")} steps of batch {prov.get("batch_size")} on
 {prov.get("frames")} generated frames ({cfg.split} split of `{root}`, generator seed {train_seed}),
 SILog (lambda {tc.get("silog_lambda")}), seed {prov.get("seed")}; {trained}; git {prov.get("git_commit")}.
-Scored at 640x480 against the sensor (rendered / RealSense) depth; object pixels: under the ground-truth masks.
+Scored at 640x480 against the exact rendered depth (generated frames) or the RealSense depth (the real frame);
+object pixels: under the ground-truth masks. The held-out rows come from generator seeds no training or validation
+used (900, 901); the 900 px row's cameras have 765-1080 px focal lengths, beyond the 491-693 px of training.
 Scale: median of estimate / sensor (1 = right on average). Inference {infer_ms:.0f} ms a 640x480 frame.
 
 | frames | n | AbsRel | RMSE (m) | object pixels, mean abs error (cm) | scale |
 |---|---|---|---|---|---|
-{row(f"held-out synthetic ({cfg.val_split} split, {other}: {val_seed})", results["val"])}
+{row(f"held-out synthetic (`{args.test_root.name}`, seed {test_seed})", results["test"])}
+{row(f"held-out synthetic, 900 px focal (`{args.focal_root.name}`, seed {focal_seed})", results["focal"])}
+{row(f"validation frames ({cfg.val_split} split, {other}: {val_seed})", results["val"])}
 {row("training frames (spread-out subset)", results["train"])}
 {row(f"REAL275 {real_frames[0].key}: one real frame, sim-to-real", results["real"])}
-{row(f"constant {med:.2f} m (the floor), held-out synthetic", floor["val"])}
+{row(f"constant {med:.2f} m (the floor), held-out synthetic", floor["test"])}
 {row(f"constant {med:.2f} m (the floor), the real frame", floor["real"])}
 
 The real row is one frame: an indication of the sim-to-real gap, not a measurement of it.

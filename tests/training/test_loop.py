@@ -203,6 +203,30 @@ def test_checkpoints_hold_the_whole_run_and_the_weights_its_provenance(tmp_path)
     assert not list((tmp_path / "run").rglob("*.tmp"))
 
 
+def test_a_run_trained_in_parts_records_each_part(tmp_path, monkeypatch):
+    import monodiff9d.training.loop as loop
+
+    Trainer(ToyTask(toy(tmp_path, max_steps=2, ckpt_every=1))).fit()
+    ck2 = safe_torch_load(tmp_path / "run/checkpoints/step_00000002.pt")
+    (part,) = ck2["provenance"]["parts"]
+    assert (part["from_step"], part["to_step"], part["threads"]) == (0, 2, torch.get_num_threads())
+    assert part["git_commit"] == ck2["provenance"]["git_commit"] and part["train_seconds"] >= 0
+    # the next part: another process of other code (a later session's commit), from step 2 to 4
+    monkeypatch.setattr(loop, "code_provenance", lambda: {"git_commit": "f" * 40, "versions": {}})
+    Trainer(ToyTask(toy(tmp_path, max_steps=4)), resume=tmp_path / "run/checkpoints/step_00000002.pt").fit()
+    parts = safe_torch_load(tmp_path / "run/toy.pt")["provenance"]["parts"]
+    assert [(p["from_step"], p["to_step"]) for p in parts] == [(0, 2), (2, 4)]
+    assert parts[0]["git_commit"] == part["git_commit"] and parts[1]["git_commit"] == "f" * 40
+    # a checkpoint from before parts were recorded stands for one part of its own code
+    del ck2["provenance"]["parts"]
+    torch.save(ck2, tmp_path / "legacy.pt")
+    t = Trainer(ToyTask(toy(tmp_path, "other", max_steps=3)), resume=tmp_path / "legacy.pt")
+    t.fit()
+    old, new = t.provenance()["parts"]
+    assert (old["from_step"], old["to_step"], old["git_commit"]) == (0, 2, part["git_commit"])
+    assert (new["from_step"], new["to_step"]) == (2, 3)
+
+
 def test_a_stop_request_checkpoints_that_step_and_a_resume_finishes(tmp_path):
     class Stop:
         def __init__(self, stop, at):

@@ -16,6 +16,9 @@ loss, evaluation and weights file), driven by :class:`Trainer`, which does what 
 * exact resume: the batch of a step is a pure function of (seed, step, rank) (:class:`StepBatchSampler`), the
   loader never draws from the global RNG, and every random state is restored, so a resumed run continues the
   uninterrupted one bitwise (same device, same threads);
+* provenance of every part: a run resumed in another process (another session, machine or commit) records each
+  process's share in ``provenance()["parts"]`` (its git commit, steps, seconds, torch threads, device), so a weights
+  file trained in parts says which code trained which steps;
 * stop on SIGINT / SIGTERM: :meth:`Trainer.fit` polls a :class:`~monodiff9d.training.interrupt.StopRequest` (the
   CLI's :func:`~monodiff9d.training.interrupt.stop_on_signals`) at the end of every step; once it is set, that step
   is checkpointed and :class:`~monodiff9d.training.interrupt.TrainingInterrupted` raised, and ``--resume`` continues
@@ -409,6 +412,33 @@ _END = object()
 # ---------------------------------------------------------------------------------------------------------------
 
 
+def _earlier_parts(ck: Mapping[str, Any], step: int) -> list[dict[str, Any]]:
+    """The parts of the run a checkpoint at ``step`` holds (:meth:`Trainer._part` records), ending at ``step``.
+
+    A checkpoint written before parts were recorded stands for one part, rebuilt from its provenance (its code and
+    time; the steps from 0). A part that went on past the checkpoint (an interrupted process whose later steps were
+    lost) ends at the checkpoint's step.
+    """
+    prov = ck.get("provenance") if isinstance(ck.get("provenance"), Mapping) else {}
+    parts = prov.get("parts")
+    if not isinstance(parts, list) or not all(isinstance(p, Mapping) for p in parts):
+        parts = [
+            {
+                "git_commit": prov.get("git_commit"),
+                "from_step": 0,
+                "to_step": step,
+                "train_seconds": prov.get("train_seconds"),
+                "threads": None,
+                "device": prov.get("device"),
+                "world_size": prov.get("world_size"),
+                "started_at": None,
+            }
+        ]
+    out = [dict(p) for p in parts]
+    out[-1]["to_step"] = step
+    return out
+
+
 class Trainer:
     """Runs a :class:`TrainingTask` (see the module docstring); call :meth:`fit`.
 
@@ -441,6 +471,7 @@ class Trainer:
         self.out_dir = Path(cfg.out_dir)
         self.progress = progress
         self.code = code_provenance()  # the code this process runs, as imported (not as the checkout may change)
+        self.started_at = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         task.setup(self.info)
         torch.manual_seed(cfg.seed + self.info.rank)
         self.net = task.build_network(pretrained=resume is None).to(self.device)
@@ -457,8 +488,13 @@ class Trainer:
         self.grad_scaler = torch.amp.GradScaler("cuda", enabled=self.use_amp and self.amp_dtype == torch.float16)
         self.step = 0
         self.train_seconds = 0.0
+        #: The earlier parts of a run resumed across processes (machines, sessions, commits): one
+        #: :meth:`_part` record each, so a weights file says which code trained which steps.
+        self.earlier_parts: list[dict[str, Any]] = []
         if resume is not None:
             self._resume(Path(resume))
+        self.first_step = self.step
+        self._seconds_before = self.train_seconds
         self.module = task.training_module(self.net)
         if self.info.enabled:
             ids = [self.device.index] if self.device.type == "cuda" else None
@@ -477,6 +513,20 @@ class Trainer:
             "world_size": self.info.world_size,
             **self.task.provenance(),
             "train_config": self.cfg.to_dict(),
+            "parts": [*self.earlier_parts, self._part()],
+        }
+
+    def _part(self) -> dict[str, Any]:
+        """This process's share of the run: its code, the steps it trained, their time and its torch threads."""
+        return {
+            "git_commit": self.code.get("git_commit"),
+            "from_step": self.first_step,
+            "to_step": self.step,
+            "train_seconds": round(self.train_seconds - self._seconds_before, 1),
+            "threads": torch.get_num_threads(),
+            "device": str(self.device),
+            "world_size": self.info.world_size,
+            "started_at": self.started_at,
         }
 
     def _resume(self, path: Path) -> None:
@@ -511,6 +561,7 @@ class Trainer:
             raise ValueError(f"{path}: no RNG state for rank {rank} (saved with {len(per_rank)} ranks)")
         set_rng_state(per_rank[rank] if per_rank else ck["rng"])
         self.train_seconds = float(extra.get("train_seconds", 0.0))
+        self.earlier_parts = _earlier_parts(ck, self.step)
         self.task.load_extra_state(extra.get("task") or {})
         self._sync_lr()
 
