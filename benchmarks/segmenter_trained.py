@@ -3,17 +3,18 @@
 Run: ``.venv/bin/python benchmarks/segmenter_trained.py [--config configs/segmenter.yaml] [--checkpoint CKPT]``;
 writes the ``segmenter_trained`` section of docs/benchmarks.md.
 
-1. Data: the training split named by the config (``data_root``/``split``) and the held-out split
-   (``val_split``, which must come from another generator seed than the training split) are
-   generated with ``monodiff9d synth`` in a child process when missing (sizes and seeds below; the
-   renderer's Mesa LLVM must not share a process with torchvision.ops).
+1. Data: the training split named by the config (``data_root``/``split``, the release set) and the held-out split
+   ``--heldout-root`` (``data/heldout``, generator seed 900, which no training or validation uses; shared with
+   benchmarks/depth_trained.py) are generated with ``monodiff9d synth`` in a child process when missing (sizes and
+   seeds below; the renderer's Mesa LLVM must not share a process with torchvision.ops).
 2. Training: ``Trainer(SegmenterTraining(cfg)).fit()`` with the config (resumed from ``out_dir/checkpoints/last.pt``
    when present), unless ``--checkpoint`` names a model to score instead.
 3. Scores (:mod:`monodiff9d.perception.segment.evaluate`, class-aware, masks at IoU 0.5): mask AP50 over
    every detection above 0.05, recall50 over the detections with score >= 0.5 (the segmenter's
    default operating point), on every frame of the held-out split and on the one REAL275 frame in
    ``--real-root`` (one real frame, sim-to-real), where the NOCS Mask R-CNN's published detections
-   of that frame are scored the same way for reference.
+   of that frame are scored the same way for reference; the picture of its detections (score >= 0.5) goes to
+   ``docs/segmenter_real.png``.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).parent))
 from _docs import machine, median_time, update_section
 from monodiff9d.data.nocs import nocs_frames, read_mrcnn, results_path, split_model_extents
+from monodiff9d.drawing import draw_masks, save_png
 from monodiff9d.perception import Instance
 from monodiff9d.perception.segment.evaluate import MaskEvaluation, evaluate_masks, ground_truth_instances, mask_iou
 from monodiff9d.perception.segment.trained import SyntheticTrainedSegmenter
@@ -106,12 +108,13 @@ def main() -> None:
     ap.add_argument("--config", default=str(REPO / "configs" / "segmenter.yaml"))
     ap.add_argument("--set", dest="overrides", type=_override, action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--checkpoint", help="score this segmenter checkpoint instead of training")
-    ap.add_argument("--train-scenes", type=int, default=500)
-    ap.add_argument("--train-frames", type=int, default=2)
-    ap.add_argument("--train-seed", type=int, default=200)
+    ap.add_argument("--train-scenes", type=int, default=1000)
+    ap.add_argument("--train-frames", type=int, default=4)
+    ap.add_argument("--train-seed", type=int, default=100)
+    ap.add_argument("--heldout-root", default=str(REPO / "data" / "heldout"))
     ap.add_argument("--heldout-scenes", type=int, default=20)
-    ap.add_argument("--heldout-frames", type=int, default=2)
-    ap.add_argument("--heldout-seed", type=int, default=201)
+    ap.add_argument("--heldout-frames", type=int, default=4)
+    ap.add_argument("--heldout-seed", type=int, default=900)
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="generator processes")
     ap.add_argument("--real-root", default=str(REPO.parent / "shared" / "data" / "real275"))
     ap.add_argument("--threads", type=int, default=1, help="torch threads for the scoring (default 1)")
@@ -121,11 +124,11 @@ def main() -> None:
     cfg = SegmenterTrainConfig.load(args.config, dict(args.overrides)).resolved()
     root = Path(cfg.data_root)
     ensure_split(root, cfg.split, args.train_scenes, args.train_frames, args.train_seed, args.workers)
-    val_root = Path(cfg.val_root)
-    ensure_split(val_root, cfg.val_split, args.heldout_scenes, args.heldout_frames, args.heldout_seed, args.workers)
-    train_seed, val_seed = split_seed(root, cfg.split), split_seed(val_root, cfg.val_split)
-    if train_seed == val_seed and root == val_root:
-        raise SystemExit(f"the held-out split {cfg.val_split!r} has the training split's seed ({val_seed})")
+    val_root, val_split = Path(args.heldout_root), "val"
+    ensure_split(val_root, val_split, args.heldout_scenes, args.heldout_frames, args.heldout_seed, args.workers)
+    train_seed, val_seed = split_seed(root, cfg.split), split_seed(val_root, val_split)
+    if train_seed == val_seed:
+        raise SystemExit(f"the held-out split {val_root} has the training split's generator seed ({val_seed})")
 
     train_s = None
     if args.checkpoint is None:
@@ -153,8 +156,8 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     seg = SyntheticTrainedSegmenter(ckpt, score_threshold=0.05, device="cpu")
     meta = seg.metadata
-    held = nocs_frames(val_root, "synthetic", cfg.val_split)
-    held_ext = split_model_extents(val_root, "synthetic", cfg.val_split, missing_ok=True)
+    held = nocs_frames(val_root, "synthetic", val_split)
+    held_ext = split_model_extents(val_root, "synthetic", val_split, missing_ok=True)
     held_res, _ = score_frames(seg, held, held_ext)
     infer_s = median_time(lambda: seg(held[0].read_color()), 5)
 
@@ -185,6 +188,13 @@ def main() -> None:
                 f"| NOCS Mask R-CNN (published detections, trained on CAMERA + REAL) | {nocs.predictions} | "
                 f"{pct(nocs.ap50)} | {pct(nocs.recall50)} |"
             )
+        picture = REPO / "docs" / "segmenter_real.png"
+        preds = sorted((p for p in pairs[0][0] if p.score >= 0.5), key=lambda p: p.score)
+        if not args.no_docs:
+            rgb = real[0].read_color()
+            masks = np.stack([p.mask for p in preds]) if preds else np.zeros((0, *rgb.shape[:2]), bool)
+            save_png(picture, draw_masks(rgb, masks, [p.category for p in preds], scores=[p.score for p in preds]))
+        real_lines += ["", f"![its detections with score >= 0.5](segmenter_real.png) ({len(preds)} detections)"]
         real_lines += ["", "Its detections on that frame (best mask IoU with a true object of the same class):", ""]
         real_lines += ["| class | score | IoU |", "|---|---|---|", *detections_table(*pairs[0])[:20]]
     else:
@@ -214,7 +224,7 @@ def main() -> None:
         + (f", median {step_s:.2f} s a step (train_log.csv)." if step_s else "."),
         f"Inference: {infer_s:.2f} s per 640x480 frame (median of 5, CPU).",
         "",
-        f"**Held-out synthetic split** (`{cfg.val_split}`, generator seed {val_seed}: other scenes, other "
+        f"**Held-out synthetic split** (`{val_root.name}`, generator seed {val_seed}: other scenes, other "
         f"object instances; {held_res.images} frames, {held_res.gt} visible objects): mask AP50 "
         f"**{pct(held_res.ap50)}**, recall50 **{pct(held_res.recall50)}** (score >= 0.5), "
         f"{held_res.predictions} detections >= 0.05.",

@@ -458,3 +458,47 @@ def test_save_png_round_trip_and_bytes(tmp_path):
     with pytest.raises(ValueError, match=r"image: expected shape \(H, W, 3\)"):
         save_png(tmp_path / "z.png", img[..., 0])
     assert not (tmp_path / "z.png").exists()
+
+
+# --- draw_masks --------------------------------------------------------------------------------------------------
+
+
+def test_draw_masks_blends_inside_outlines_the_edge_and_leaves_the_rest():
+    from monodiff9d.data.categories import category
+    from monodiff9d.drawing import draw_masks
+
+    img = np.full((60, 80, 3), 100, np.uint8)
+    m = np.zeros((1, 60, 80), bool)
+    m[0, 30:50, 20:40] = True
+    out = draw_masks(img, m, [2], alpha=0.5, scores=None)
+    colour = np.array(category(2).colour, float)
+    np.testing.assert_array_equal(out[40, 30], np.rint(0.5 * 100 + 0.5 * colour).astype(np.uint8))  # inside
+    np.testing.assert_array_equal(out[49, 30], colour.astype(np.uint8))  # the outline, in the category colour
+    np.testing.assert_array_equal(out[58, 78], [100, 100, 100])  # far away: untouched
+    assert out[25:30, 20:40].any() and not np.array_equal(out[20:30, 15:45], img[20:30, 15:45])  # the label above
+    np.testing.assert_array_equal(img, 100)  # the input is not modified
+    # alpha 0 leaves the inside as it was; a later mask covers an earlier one
+    two = np.zeros((2, 60, 80), bool)
+    two[0, 10:40, 10:40] = two[1, 20:30, 20:30] = True
+    over = draw_masks(img, two, [1, 5], alpha=1.0)
+    np.testing.assert_array_equal(over[25, 25], category(5).colour)
+    np.testing.assert_array_equal(draw_masks(img, m, [2], alpha=0.0)[40, 30], [100, 100, 100])
+    assert np.array_equal(draw_masks(img, np.zeros((1, 60, 80), bool), [3]), img)  # an empty mask draws nothing
+
+
+@pytest.mark.parametrize(
+    ("masks", "cats", "scores", "alpha", "match"),
+    [
+        (np.zeros((1, 59, 80), bool), [1], None, 0.5, r"masks: expected \(K, 60, 80\)"),
+        (np.full((1, 60, 80), 2), [1], None, 0.5, "0/1"),
+        (np.zeros((2, 60, 80), bool), [1], None, 0.5, "categories: expected 2"),
+        (np.zeros((1, 60, 80), bool), [7], None, 0.5, "1..6"),
+        (np.zeros((1, 60, 80), bool), [1], [float("nan")], 0.5, "scores"),
+        (np.zeros((1, 60, 80), bool), [1], None, 1.5, "alpha"),
+    ],
+)
+def test_draw_masks_refuses_bad_input(masks, cats, scores, alpha, match):
+    from monodiff9d.drawing import draw_masks
+
+    with pytest.raises(ValueError, match=match):
+        draw_masks(np.zeros((60, 80, 3), np.uint8), masks, cats, scores=scores, alpha=alpha)

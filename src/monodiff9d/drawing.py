@@ -1,4 +1,4 @@
-"""Pictures and files of 9D poses: boxes drawn over the image, a side view, PLY point clouds, PNGs.
+"""Pictures and files of 9D poses: boxes drawn over the image, instance masks, a side view, PLY point clouds, PNGs.
 
 Conventions (those of :mod:`monodiff9d.geometry`):
 
@@ -635,6 +635,77 @@ def write_ply(
     path = Path(path)
     atomic_write_bytes(path, buf.getvalue())
     return path
+
+
+def draw_masks(
+    image: np.ndarray,
+    masks: Any,
+    categories: Sequence[int],
+    *,
+    scores: Sequence[float] | None = None,
+    alpha: float = 0.45,
+) -> np.ndarray:
+    """Instance masks over an image: each filled in its category colour at ``alpha``, outlined, and labelled.
+
+    Masks are blended in the order given, so a later mask covers an earlier one where they overlap (pass them far
+    to near, or by ascending score, to keep the nearest or best on top). Each label (the category name, then the
+    score) sits above the mask's topmost pixel on a dark rectangle outlined in the category colour; labels are
+    drawn last. An empty mask draws nothing.
+
+    Args:
+        image: (H, W, 3) uint8 RGB; not modified.
+        masks: (K, H, W) boolean (or 0/1) masks, the image's size.
+        categories: K NOCS class ids 1..6.
+        scores: K confidences (None: no score in the labels).
+        alpha: the fill's opacity, 0..1.
+    Returns:
+        A new (H, W, 3) uint8 RGB array.
+    Raises:
+        ValueError: the image is not (H, W, 3) uint8, the masks not (K, H, W) of the image's size or not 0/1, the
+            categories or scores not K long, a category not 1..6, a score not finite, or ``alpha`` not in [0, 1].
+    """
+    img = _image(image)
+    H, W = img.shape[:2]
+    m = np.asarray(masks)
+    if m.ndim != 3 or m.shape[1:] != (H, W):
+        raise ValueError(f"masks: expected (K, {H}, {W}) to match the image, got {m.shape}")
+    if m.dtype != bool:
+        if not np.isin(m, (0, 1)).all():
+            raise ValueError("masks: expected boolean or 0/1 values")
+        m = m.astype(bool)
+    k = m.shape[0]
+    cats = [int(c) for c in categories]
+    if len(cats) != k:
+        raise ValueError(f"categories: expected {k} class ids (one per mask), got {len(cats)}")
+    bad = [c for c in cats if c not in {x.id for x in CATEGORIES}]
+    if bad:
+        raise ValueError(f"categories: expected NOCS class ids 1..6, got {bad}")
+    if scores is not None:
+        sc = [float(x) for x in scores]
+        if len(sc) != k or not all(math.isfinite(x) for x in sc):
+            raise ValueError(f"scores: expected {k} finite numbers (one per mask), got {scores!r}")
+    if not (0.0 <= float(alpha) <= 1.0):
+        raise ValueError(f"alpha: expected a number in [0, 1], got {alpha!r}")
+    out = img.astype(np.float32)
+    for mask, c in zip(m, cats, strict=True):
+        colour = np.asarray(category(c).colour, np.float32)
+        out[mask] = (1.0 - alpha) * out[mask] + alpha * colour
+        # the outline: mask pixels with a 4-neighbour outside the mask (or on the image border)
+        inner = np.zeros_like(mask)
+        inner[1:-1, 1:-1] = mask[1:-1, 1:-1] & mask[:-2, 1:-1] & mask[2:, 1:-1] & mask[1:-1, :-2] & mask[1:-1, 2:]
+        out[mask & ~inner] = colour
+    pil = Image.fromarray(np.clip(np.rint(out), 0, 255).astype(np.uint8))
+    draw = ImageDraw.Draw(pil)
+    font = _font(max(8, round(_REFERENCE_FONT_SIZE * min(W, H) / _REFERENCE_SIDE)))
+    for i, (mask, c) in enumerate(zip(m, cats, strict=True)):
+        ys, xs = np.nonzero(mask)
+        if ys.size == 0:
+            continue
+        top = int(ys.min())
+        anchor = np.array([float(xs[ys == top].mean()), float(top)])
+        text = category(c).name if scores is None else f"{category(c).name} {sc[i]:.2f}"
+        _draw_label(draw, anchor, text, category(c).colour, font, (W, H))
+    return np.asarray(pil, dtype=np.uint8).copy()
 
 
 def encode_png(image: np.ndarray) -> bytes:
