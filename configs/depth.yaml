@@ -8,7 +8,7 @@
 #   monodiff9d synth --out data/release --scenes 25 --frames 4 --split val --seed 101 --workers 2
 #   monodiff9d train-depth --config configs/depth.yaml
 # Time: bfloat16 autocast (cpu_amp, AMX) on one torch thread measured 1.0 s a step of batch 8 (2.2 s in float32)
-# while another job used the second core: 8000 steps (16 passes over the 4000 frames) are about 2.1 hours, in
+# while another job used the second core: 6000 steps (12 passes over the 4000 frames) are about 1.6 hours, in
 # resumable parts (--resume).
 # `threads: 1` on purpose: with 2 threads on 2 busy cores steps took 10-27 s (oversubscribed).
 # Inference: about 50 ms a 640x480 image on one thread.
@@ -30,7 +30,7 @@ val_split: val
 val_frames: 20
 val_every: 1000
 batch_size: 8
-max_steps: 8000
+max_steps: 6000
 lr: 1.0e-3                         # the decoder; the encoder at encoder_lr_scale x
 encoder_lr_scale: 0.3
 lr_min: 1.0e-5

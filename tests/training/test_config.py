@@ -28,7 +28,7 @@ def test_every_training_config_is_a_run_config():
 
 
 def test_the_shipped_configs_load_with_overrides():
-    assert DepthTrainConfig.load(SHIPPED[DepthTrainConfig]).max_steps == 8000
+    assert DepthTrainConfig.load(SHIPPED[DepthTrainConfig]).max_steps == 6000
     assert SegmenterTrainConfig.load(SHIPPED[SegmenterTrainConfig]).max_steps == 4000
     assert PoseTrainConfig.load(SHIPPED[PoseTrainConfig]).max_steps == 600
     seg = SegmenterTrainConfig.load(SHIPPED[SegmenterTrainConfig], {"net.min_size": 256, "seed": 4})
