@@ -30,6 +30,7 @@ SUBCOMMANDS: tuple[str, ...] = (
     "train_depth",
     "train_segmenter",
     "convert_official",
+    "export",
     "env",
 )
 

@@ -54,11 +54,13 @@ class Condition:
             raise ValueError(f"Condition.expand: k must be >= 1, got {k}")
         if k == 1:
             return self
-        return Condition(
-            rgb=self.rgb.repeat_interleave(k, dim=0),
-            points=self.points.repeat_interleave(k, dim=0),
-            centroid=self.centroid.repeat_interleave(k, dim=0),
-        )
+
+        def rows(x: torch.Tensor) -> torch.Tensor:
+            # repeat_interleave(k, dim=0) as a broadcast and a reshape: the same rows, and it exports to ONNX with
+            # a dynamic k (the exporter turns repeat_interleave by a symbolic count into a wrong graph)
+            return x.unsqueeze(1).expand(x.shape[0], k, *x.shape[1:]).reshape(x.shape[0] * k, *x.shape[1:])
+
+        return Condition(rgb=rows(self.rgb), points=rows(self.points), centroid=rows(self.centroid))
 
     def to(self, device: torch.device | str) -> Condition:
         return Condition(self.rgb.to(device), self.points.to(device), self.centroid.to(device))

@@ -47,10 +47,11 @@ class MonoDiff9DNet(nn.Module):
             if t is None:
                 raise ValueError("MonoDiff9DNet: this model is conditioned on the timestep; pass t")
             t = torch.as_tensor(t, device=cond.rgb.device)
+            n = cond.rgb.shape[0]  # not len(cond): an int() would fix the batch size into an exported graph
             if t.ndim == 0:
-                t = t.expand(len(cond))
-            if t.shape != (len(cond),):
-                raise ValueError(f"MonoDiff9DNet: t must be ({len(cond)},) or a scalar, got {tuple(t.shape)}")
+                t = t.expand(n)
+            if t.shape != (n,):
+                raise ValueError(f"MonoDiff9DNet: t must be ({n},) or a scalar, got {tuple(t.shape)}")
             # The sinusoid's arguments reach ~1000 rad: computed in float32 (or float64) even for a reduced-precision
             # condition (bfloat16 autocast or weights), where rounding t * w_k would scramble cos and sin.
             dtype = torch.float64 if cond.rgb.dtype == torch.float64 else torch.float32
@@ -65,8 +66,9 @@ class MonoDiff9DNet(nn.Module):
         """
         if not self.config.diffusion:
             raise ValueError("MonoDiff9DNet.forward: this is the regression twin (diffusion=False); use regress()")
-        if x_t.ndim != 2 or x_t.shape != (len(cond), POSE_DIM):
-            raise ValueError(f"MonoDiff9DNet: x_t must be ({len(cond)}, {POSE_DIM}), got {tuple(x_t.shape)}")
+        n = cond.rgb.shape[0]
+        if x_t.ndim != 2 or x_t.shape != (n, POSE_DIM):
+            raise ValueError(f"MonoDiff9DNet: x_t must be ({n}, {POSE_DIM}), got {tuple(x_t.shape)}")
         c = self.condition_vector(t, cond)
         return torch.cat([self.denoisers[name](x_t[:, sl], c) for name, sl in PARTS.items()], dim=-1)
 
