@@ -34,6 +34,7 @@ LAYERS: tuple[frozenset[str], ...] = (
     frozenset({"diffusion", "evaluation", "drawing", "environment"}),
     frozenset({"perception"}),
     frozenset({"pipeline"}),
+    frozenset({"export"}),  # ONNX graphs of the pipeline's networks; nothing below imports it
     frozenset({"training"}),
     frozenset({"cli"}),
 )
