@@ -150,7 +150,10 @@ def main() -> None:
     if logs:
         import csv
 
-        secs = [float(r["seconds"]) for r in list(csv.DictReader(logs[0].open()))[1:]]
+        # the harness logs samples/s over each stretch of log_every steps: a step is batch_size / that
+        batch = SegmenterTrainConfig.load(args.config, dict(args.overrides)).batch_size
+        rows = list(csv.DictReader(logs[0].open()))[1:]
+        secs = [batch / float(r["samples_per_s"]) for r in rows if float(r["samples_per_s"]) > 0]
         step_s = float(np.median(secs)) if secs else None
 
     torch.set_num_threads(args.threads)
