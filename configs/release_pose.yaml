@@ -18,17 +18,30 @@
 # float32's (cosine 0.72 on one batch; the compact network's x0-bf16 learning run, one seed, also did worse);
 # with frozen BatchNorm it stays within cosine 0.995 (docs/benchmarks.md, "bfloat16 and the gradient").
 # freeze_bn and freeze_rgb_stages change what is trained (the detection recipe: BatchNorm and the first stages kept
-# as pretrained); what that costs in learning was NOT measured here. Before a release run:
+# as pretrained). What that costs in learning, measured 2026-12-25 (benchmarks/learning.py, 150 steps each on the
+# demo's 200 frames, sensor depth, ground-truth masks, one seed, 40 held-out frames of seed 101; beside another job):
+#
+#                                       3D50   10°10cm   median rot / trans   training time of the 150 steps
+#   plain Lite0 (x0-lite0, float32)     48.2    32.1       12.3° / 1.62 cm      577 s
+#   this config's levers, bfloat16      52.6    30.4       10.8° / 1.57 cm      168 s
+#   the same levers in float32          49.5    32.7       11.1° / 1.49 cm      208 s
+#
+# No cost shows: the three differ by less than one configuration's seed spread (the accuracy suite's 1.6-5.9
+# points of 10°10cm over 3 seeds). Command:
 #   .venv/bin/python benchmarks/learning.py --configs x0-lite0,x0-lite0-release,x0-lite0-release-fp32 --steps 600 \
 #       --eval-every 150 --eval-frames 20 --lr-step 300 --workers 1 --no-write
-# (150 steps each, against the plain Lite0 run at the same step; about 20 minutes here). Cheaper still, accuracy
-# unmeasured: model.crop_size 160 (1.5 s -> ~1.1 s expected; 2.05 -> 1.5 s measured without frozen stages) or
-# 128 (2.05 -> 0.93 s), freeze_rgb_stages 4 or 5 (a further 10-20 %). Batch: objects/s is flat from 16 to 32 and
-# no better at 64.
+# Cheaper still, accuracy unmeasured: model.crop_size 160 (1.5 s -> ~1.1 s expected; 2.05 -> 1.5 s measured without
+# frozen stages) or 128 (2.05 -> 0.93 s), freeze_rgb_stages 4 or 5 (a further 10-20 %). Batch: objects/s is flat
+# from 16 to 32 and no better at 64.
 #
-#   monodiff9d synth --out data/synth --scenes 40 --frames 5 --split train --seed 100 --workers 2
-#   monodiff9d synth --out data/synth --scenes 8 --frames 5 --split val --seed 101 --workers 2
-#   monodiff9d train --config configs/release_pose.yaml
+# Data: the paper's way, on the release set (configs/depth.yaml's 4000 frames), with the depth the model will see at
+# test time, the release depth network's, precomputed next to each image, and masks with the segmenter's error
+# modes (ground truth with mask noise, data.train_masks gt_noisy):
+#   monodiff9d synth --out data/release --scenes 1000 --frames 4 --split train --seed 100 --workers 2
+#   monodiff9d synth --out data/release --scenes 25 --frames 4 --split val --seed 101 --workers 2
+#   monodiff9d depth precompute data/release --estimator synthetic-trained --option checkpoint=weights/depth_net.pt
+#   monodiff9d train --config configs/release_pose.yaml      # in parts: --resume
+# 9600 steps are 16 periods of the cyclic rate (ending at its minimum): about 3-4 hours at 1.1-1.5 s a step.
 model:
   preset: compact
   rgb_backbone: efficientnet_lite0
@@ -46,14 +59,15 @@ threads: 1                          # this 2-core machine: one core for the step
 # wait for each other whenever one loses its core; no quiet moment came to measure 2 threads alone). On a larger
 # machine: its cores minus num_workers.
 data:
-  synthetic_root: data/synth
+  synthetic_root: data/release
   synthetic_dataset: synthetic
   real_dataset: null                # no real source
   batch_sizes: [32]                 # as compact.yaml (objects/s: 16 about the same, 64 no better)
-  depth: sensor
+  depth: synthetic_trained_depth.npy  # the release depth network's maps (`depth precompute`, above), train and val
+  train_masks: gt_noisy             # ground truth with the segmenter's error modes (AugmentConfig's mask_* defaults)
   augment: official
-  num_workers: 1                    # one worker keeps the step fed (0.15-0.2 CPU-s a batch)
-  val_root: data/synth
+  num_workers: 1                    # one worker keeps the step fed (0.15-0.2 CPU-s a batch on the demo's frames)
+  val_root: data/release
   val_dataset: synthetic
   val_split: val
   val_frames: 40
@@ -63,8 +77,8 @@ optim:
   step_size: 300
   grad_clip_norm: 1.0
 out_dir: runs/release_pose
-max_steps: 600                      # compact.yaml's schedule; the release run's length is the integrator's call
+max_steps: 9600                     # 16 periods of the cyclic rate (2 x step_size each), ending at lr_min
 log_every: 20
-val_every: 150
-ckpt_every: 150
+val_every: 1200
+ckpt_every: 200
 seed: 0

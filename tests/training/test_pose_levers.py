@@ -189,3 +189,6 @@ def test_the_release_config_loads_with_its_levers():
     assert cfg.diffusion.prediction_type == "sample"  # the x0 preset
     assert cfg.cpu_amp and cfg.channels_last and cfg.float32_depthwise
     assert cfg.freeze_bn and cfg.freeze_rgb_stages == 3 and cfg.model.crop_size == 192  # bf16 goes with frozen BN
+    # trained the paper's way: the release depth network's precomputed depth, masks with the segmenter's errors
+    assert cfg.data.synthetic_root == "data/release" and cfg.data.depth == "synthetic_trained_depth.npy"
+    assert cfg.data.train_masks == "gt_noisy" and cfg.max_steps % (2 * cfg.optim.step_size) == 0
