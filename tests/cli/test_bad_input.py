@@ -343,6 +343,57 @@ CASES = [
         lambda i, w: ["convert-official", i.p("garbage.pt"), i.p("a_file")],
         _s("--force"),
     ),
+    # --- export --------------------------------------------------------------------------------------------------
+    Case(
+        "export-missing-weights",
+        lambda i, w: ["export", "--format", "onnx", "--checkpoint", w / "m.pt", "--only", "pose", "--out", w / "o"],
+        lambda i, w: str(w / "m.pt"),
+    ),
+    Case(
+        "export-garbage-weights",
+        lambda i, w: ["export", "--format", "onnx", "--checkpoint", i.p("garbage.pt"), "--only", "pose", "--out", w],
+        _s("garbage.pt"),
+    ),
+    Case(
+        "export-malicious-weights",
+        lambda i, w: ["export", "--format", "onnx", "--checkpoint", i.p("evil.pt"), "--only", "pose", "--out", w / "o"],
+        _s("evil.pt"),
+    ),
+    Case(
+        "export-truncated-check-image",
+        lambda i, w: [
+            "export",
+            "--format",
+            "onnx",
+            "--only",
+            "depth",
+            "--check-image",
+            i.p("truncated.png"),
+            "--out",
+            w,
+        ],
+        _s("truncated.png"),
+    ),
+    Case(
+        "export-unknown-network",
+        lambda i, w: ["export", "--format", "onnx", "--only", "pose,camera", "--out", w / "o"],
+        _s("--only"),
+    ),
+    Case(
+        "export-out-not-empty",
+        lambda i, w: [
+            "export",
+            "--format",
+            "onnx",
+            "--checkpoint",
+            i.weights,
+            "--only",
+            "pose",
+            "--out",
+            i.p("foreign"),
+        ],
+        _s("--force"),
+    ),
     # --- train: the config file and its values -------------------------------------------------------------------
     Case("train-missing-config", lambda i, w: _train(i, w, config=w / "none.yaml"), _s("none.yaml")),
     Case("train-config-is-garbage", lambda i, w: _train(i, w, config=i.p("garbage.pt")), _s("garbage.pt")),
