@@ -23,9 +23,9 @@ demo: $(VENV)/.installed
 	$(BIN)/monodiff9d demo --out demo_output
 
 # The release weights in weights/ (see weights/README.md): the synthetic-trained depth network and segmenter,
-# trained by the project's own commands from the recorded configs and seeds. Being rebuilt for issue 22: the release
-# set (4000 frames, about 7 min to generate with 2 workers), the 6000-step depth recipe (about 1.6 h on one core)
-# and the segmenter on the same set; the pose model is not part of it yet.
+# trained by the project's own commands from the recorded configs and seeds: the release set (4000 frames, about 7 min
+# to generate with 2 workers), the 6000-step depth recipe (93 min on one core) and the segmenter on the same set
+# (56 min); about 2.6 h in all. The pose model (configs/release_pose.yaml) is not part of it yet.
 weights: $(VENV)/.installed
 	$(BIN)/monodiff9d synth --out data/release --scenes 1000 --frames 4 --split train --seed 100 --workers 2
 	$(BIN)/monodiff9d synth --out data/release --scenes 25 --frames 4 --split val --seed 101 --workers 2

@@ -113,6 +113,29 @@ def split_seed(root: Path, split: str) -> int | None:
         return None
 
 
+def real_picture(rgb: np.ndarray, sensor: np.ndarray, estimate: np.ndarray, path: Path) -> None:
+    """The real frame, its RealSense depth and the network's, on one colour scale (metres)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    valid = sensor[sensor > 0]
+    lo, hi = float(np.percentile(valid, 1)), float(np.percentile(valid, 99))
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.2))
+    panels = (("RGB", rgb), ("RealSense depth", sensor), ("depth network", estimate))
+    for ax, (title, im) in zip(axes, panels, strict=True):
+        if im.ndim == 2:
+            shown = ax.imshow(np.where(im > 0, im, np.nan), vmin=lo, vmax=hi, cmap="turbo")
+        else:
+            ax.imshow(im)
+        ax.set_title(title)
+        ax.axis("off")
+    fig.colorbar(shown, ax=axes, fraction=0.02, label="metres")
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+
+
 def constant_depth(frames) -> float:
     """The median sensor depth of ``frames`` (the constant predictor's value)."""
     values = [f.read_sensor_depth() for f in frames]
@@ -180,6 +203,8 @@ def main() -> int:
     floor = {k: evaluate_depth(constant, f) for k, f in (("test", test_frames), ("real", real_frames))}
     rgb, cam = real_frames[0].read_color(), real_frames[0].read_intrinsics()
     infer_ms = 1000 * median_time(lambda: est(rgb, cam), 5)
+    if not args.no_write:
+        real_picture(rgb, real_frames[0].read_sensor_depth(), est(rgb, cam), args.docs.parent / "depth_real.png")
     for k, m in results.items():
         print(f"{k}: {m.format()}")
 
@@ -217,6 +242,8 @@ Scale: median of estimate / sensor (1 = right on average). Inference {infer_ms:.
 {row(f"constant {med:.2f} m (the floor), the real frame", floor["real"])}
 
 The real row is one frame: an indication of the sim-to-real gap, not a measurement of it.
+
+![the real frame: RGB, RealSense depth, the network's depth](depth_real.png)
 
 Machine: {machine()}.
 """
