@@ -212,9 +212,12 @@ def test_a_run_trained_in_parts_records_each_part(tmp_path, monkeypatch):
     assert (part["from_step"], part["to_step"], part["threads"]) == (0, 2, torch.get_num_threads())
     assert part["git_commit"] == ck2["provenance"]["git_commit"] and part["train_seconds"] >= 0
     # the next part: another process of other code (a later session's commit), from step 2 to 4
-    monkeypatch.setattr(loop, "code_provenance", lambda: {"git_commit": "f" * 40, "versions": {}})
+    old = "2000-01-01T00:00:00+0000"
+    monkeypatch.setattr(loop, "code_provenance", lambda: {"git_commit": "f" * 40, "versions": {}, "saved_at": old})
     Trainer(ToyTask(toy(tmp_path, max_steps=4)), resume=tmp_path / "run/checkpoints/step_00000002.pt").fit()
-    parts = safe_torch_load(tmp_path / "run/toy.pt")["provenance"]["parts"]
+    prov = safe_torch_load(tmp_path / "run/toy.pt")["provenance"]
+    assert prov["saved_at"] > old  # when the file was written, not when the process read its code
+    parts = prov["parts"]
     assert [(p["from_step"], p["to_step"]) for p in parts] == [(0, 2), (2, 4)]
     assert parts[0]["git_commit"] == part["git_commit"] and parts[1]["git_commit"] == "f" * 40
     # a checkpoint from before parts were recorded stands for one part of its own code

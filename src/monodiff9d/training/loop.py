@@ -505,6 +505,7 @@ class Trainer:
         """Where the weights come from: the code, the run (steps, seed, time, device) and the task's data."""
         return {
             **self.code,  # the git commit and the versions of monodiff9d, torch and torchvision
+            "saved_at": time.strftime("%Y-%m-%dT%H:%M:%S%z"),  # now, not when the process read its code
             "steps": self.step,
             "max_steps": self.cfg.max_steps,
             "seed": self.cfg.seed,
