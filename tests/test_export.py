@@ -23,6 +23,7 @@ from monodiff9d.perception.depth.trained import (
     focal_in_net_pixels,
     save_depth_weights,
 )
+from tiny_models import TINY_DEPTH_NET
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -39,14 +40,7 @@ def real_rgb(real275_dir):
 @pytest.fixture
 def tiny_depth(tmp_path):
     torch.manual_seed(0)
-    cfg = DepthNetConfig(
-        encoder="tiny_cnn",
-        pretrained=False,
-        tiny_cnn_widths=(8, 12, 16, 24, 32),
-        decoder_widths=(24, 16, 12, 8, 8),
-        input_width=64,
-        input_height=48,
-    )
+    cfg = DepthNetConfig(**TINY_DEPTH_NET)
     return save_depth_weights(tmp_path / "depth_net.pt", DepthNet(cfg).eval(), {"seed": 0})
 
 

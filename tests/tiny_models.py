@@ -22,6 +22,16 @@ TINY_DEPTH_SETS = (
     "cpu_amp=false",  # the release config's bfloat16 autocast; the tiny networks' tests pin float32
 )
 
+#: A tiny depth network (``DepthNetConfig`` fields) at a 64 x 48 input, for tests that need a depth weights file.
+TINY_DEPTH_NET = {
+    "encoder": "tiny_cnn",
+    "pretrained": False,
+    "tiny_cnn_widths": (8, 12, 16, 24, 32),
+    "decoder_widths": (24, 16, 12, 8, 8),
+    "input_width": 64,
+    "input_height": 48,
+}
+
 TINY_MODEL = {
     "depth": 1,
     "global_dim": 32,

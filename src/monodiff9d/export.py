@@ -61,7 +61,8 @@ ONNX_EXTRA = "monodiff9d[onnx]"
 POSE_TOLERANCE = 1e-4  # metres (size, translation) and rotation-matrix entries
 DEPTH_TOLERANCE = 1e-4  # metres
 SEGMENTER_TOLERANCE = {"boxes": 0.05, "scores": 1e-4, "masks": 1e-3, "labels": 0.0}  # pixels, -, probability, id
-#: Weights above this are stored beside the graph (``<name>.onnx.data``): protobuf's 2 GB limit.
+#: Weights above this are stored beside the graph (``<name>.onnx.data``): protobuf's 2 GB limit. Only the paper
+#: preset (1.5 GB) reaches it, and that path has not been exercised here (no test model is that large).
 EXTERNAL_DATA_BYTES = 1 << 30
 OPSET = 18
 SEGMENTER_OPSET = 17  # the TorchScript exporter's newest well-trodden opset for torchvision's detection ops
@@ -435,7 +436,8 @@ def export_depth(
         "what": "the synthetic-trained monocular metric depth network",
         "inputs": {
             "image": f"(B, 3, {cfg.input_height}, {cfg.input_width}) float32: RGB in [0, 1], the image resized to "
-            "the network's input (monodiff9d.perception.depth.trained.net_input_rgb: area-averaged)"
+            "the network's input (monodiff9d.perception.depth.trained.net_input_rgb: antialiased bilinear, rounded to "
+            "uint8, then / 255)"
         },
         "outputs": {"depth": f"(B, 1, {cfg.input_height}, {cfg.input_width}) float32 metres for focal_px"},
         "postprocessing": {

@@ -25,6 +25,7 @@ from monodiff9d.io import atomic_torch_save, safe_torch_load
 from monodiff9d.training.config import RunConfig
 from monodiff9d.training.interrupt import StopRequest, TrainingInterrupted
 from monodiff9d.training.loop import CsvLog, StepBatchSampler, Trainer, TrainingTask, step_loader
+from tiny_models import TINY_DEPTH_NET
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -373,15 +374,7 @@ def _depth(root: Path, out: Path, **kw):
     from monodiff9d.perception.depth.trained import DepthNetConfig
     from monodiff9d.training.depth import DepthTrainConfig, DepthTraining
 
-    net = DepthNetConfig(
-        encoder="tiny_cnn",
-        pretrained=False,
-        tiny_cnn_widths=(8, 12, 16, 24, 32),
-        decoder_widths=(24, 16, 12, 8, 8),
-        input_width=64,
-        input_height=48,
-        focal_px=57.75,
-    )
+    net = DepthNetConfig(**TINY_DEPTH_NET, focal_px=57.75)
     base = dict(batch_size=2, max_steps=4, ckpt_every=2, log_every=1, warmup_steps=1, val_every=None)
     return DepthTraining(DepthTrainConfig(net=net, data_root=str(root), out_dir=str(out), **{**base, **kw}))
 
